@@ -1,0 +1,110 @@
+"""Compile generated sources with the system C compiler and package a standard FMU archive.
+
+The archive is written to a temporary file and moved into place only when everything
+succeeded, so a failed build never leaves a half-written FMU behind.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import BuildError
+from .codegen import SOURCE_FILES, GeneratedFMU, generate
+from .frontend import SymbolicModel, load_model
+
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
+PLATFORM = "linux64"
+
+
+@dataclass
+class BuildResult:
+    """A built FMU and what the compiler said (empty when warning-free)."""
+
+    fmu: Path
+    guid: str
+    compiler_output: str
+
+
+def compiler() -> str:
+    """The C compiler (``$CC``, default ``cc``), or a BuildError saying how to get one."""
+    cc = os.environ.get("CC", "cc")
+    found = shutil.which(shlex.split(cc)[0]) if cc.strip() else None
+    if not found:
+        raise BuildError(f"C compiler '{cc}' not found: install one (e.g. apt-get install gcc) "
+                         "or set CC")
+    return cc
+
+
+def compile_binary(sources_dir: Path, output: Path) -> str:
+    """Compile ``sources/`` into a shared library exporting the fmi2 functions."""
+    cmd = [*shlex.split(compiler()), *CFLAGS, "-I", str(sources_dir),
+           *(str(sources_dir / f) for f in SOURCE_FILES), "-o", str(output), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        first = next((ln for ln in proc.stderr.splitlines() if "error" in ln),
+                     proc.stderr.strip().splitlines()[0] if proc.stderr.strip() else "")
+        raise BuildError(f"C compilation failed ({cmd[0]}): {first}")
+    return proc.stderr
+
+
+def _write_zip(files: dict[str, bytes], target: Path) -> None:
+    """A reproducible zip: sorted entries with a fixed timestamp."""
+    with zipfile.ZipFile(target, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(files):
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, files[name])
+
+
+def package(generated: GeneratedFMU, out_dir: Path) -> BuildResult:
+    """Compile and zip ``generated`` into ``out_dir/<modelIdentifier>.fmu`` atomically."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"{generated.model_identifier}.fmu"
+    with tempfile.TemporaryDirectory(prefix="pyidapbc-build-") as tmp:
+        tmp_path = Path(tmp)
+        for name, text in generated.files.items():
+            path = tmp_path / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text, encoding="utf-8")
+        binary = f"binaries/{PLATFORM}/{generated.model_identifier}.so"
+        (tmp_path / binary).parent.mkdir(parents=True)
+        output = compile_binary(tmp_path / "sources", tmp_path / binary)
+        payload = {n: t.encode("utf-8") for n, t in generated.files.items()}
+        payload[binary] = (tmp_path / binary).read_bytes()
+        fd, partial = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=out_dir)
+        os.close(fd)
+        try:
+            _write_zip(payload, Path(partial))
+            os.replace(partial, target)
+        finally:
+            if os.path.exists(partial):
+                os.unlink(partial)
+    return BuildResult(target, generated.guid, output)
+
+
+def build_model(model: SymbolicModel, out_dir: str | Path) -> BuildResult:
+    """Generate, compile and package one symbolic model."""
+    return package(generate(model), Path(out_dir))
+
+
+def build(source: str | Path, out_dir: str | Path, model: str | None = None) -> BuildResult:
+    """Modelica file -> FMU in ``out_dir`` (the ``python -m pyidapbc.fmu build`` command)."""
+    compiler()  # fail early, before the (slower) symbolic work
+    return build_model(load_model(source, model), out_dir)
+
+
+def fmu_guid(fmu: str | Path) -> str:
+    """The GUID recorded in an FMU's modelDescription.xml."""
+    import xml.etree.ElementTree as ET
+
+    with zipfile.ZipFile(fmu) as zf:
+        return ET.fromstring(zf.read("modelDescription.xml")).attrib["guid"]
