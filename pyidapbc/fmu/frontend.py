@@ -144,7 +144,8 @@ class _Source:
         self.text = text
 
     def line(self, obj: Any) -> int | None:
-        span = _first(obj, "span")
+        is_span = isinstance(obj, dict) and "start" in obj and "source" in obj
+        span = obj if is_span else _first(obj, "span")
         if span and "start" in span:
             return self.text.count("\n", 0, int(span["start"])) + 1
         loc = _first(obj, "location")
