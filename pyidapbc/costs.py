@@ -313,9 +313,15 @@ def _task_eigen(
     form: Literal["symmetric", "paper"] = "symmetric",
 ) -> float:
     return J_eigen(
-        traj.t, traj.state(q), traj.state(p), T=T, lambda1=lambda1, alpha2=alpha2,
-        lambda2=lambda2, form=form,
-    )  # fmt: skip
+        traj.t,
+        traj.state(q),
+        traj.state(p),
+        T=T,
+        lambda1=lambda1,
+        alpha2=alpha2,
+        lambda2=lambda2,
+        form=form,
+    )
 
 
 @register_task_cost("J_period")
@@ -375,6 +381,4 @@ class TaskCost:
         return out
 
     def __call__(self, traj: Trajectory) -> float:
-        return float(
-            sum(self.gains.get(k, 1.0) * v for k, v in self.breakdown(traj).items())
-        )
+        return float(sum(self.gains.get(k, 1.0) * v for k, v in self.breakdown(traj).items()))

@@ -211,9 +211,7 @@ class PolynomialLibrary(Library):
         self._index = {tuple(int(v) for v in e): k for k, e in enumerate(self.exponents)}
 
     def _name(self, e: np.ndarray) -> str:
-        parts = [
-            s if k == 1 else f"{s}^{k}" for s, k in zip(self.state_names, e, strict=True) if k
-        ]
+        parts = [s if k == 1 else f"{s}^{k}" for s, k in zip(self.state_names, e, strict=True) if k]
         return "*".join(parts) if parts else "1"
 
     @property

@@ -1,6 +1,6 @@
 """The IDA-PBC target system x' = f_d(x) = (J_d(x) - R_d(x)) dH_d/dx  [eq. pHdes].
 
-H_d and every free entry of J_d and R_d are :class:`~pyidapbc.dictionary.Expansion`\\ s over
+H_d and every free entry of J_d and R_d are :class:`~pyidapbc.dictionary.Expansion` objects over
 one shared dictionary library (eq. param_JdRdHd).  :class:`TargetStructure` says which
 entries are free:
 
@@ -106,9 +106,7 @@ class TargetStructure:
     def J_d_entries(self) -> list[Entry]:
         """Free J_d entries (i, j), i < j, row-major."""
         n = self.n_states
-        return [
-            (i, j) for i in range(n) for j in range(i + 1, n) if (i, j) not in self.J_d_zero
-        ]
+        return [(i, j) for i in range(n) for j in range(i + 1, n) if (i, j) not in self.J_d_zero]
 
     @property
     def R_d_entries(self) -> list[Entry]:

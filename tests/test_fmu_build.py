@@ -8,7 +8,6 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 import zipfile
-from pathlib import Path
 
 import pytest
 from fmpy.validation import validate_fmu
@@ -19,7 +18,8 @@ from pyidapbc.fmu.frontend import load_model
 
 from .conftest import MICROACTUATOR_MO, ROOT
 
-FMI2_FUNCTIONS = """GetTypesPlatform GetVersion SetDebugLogging Instantiate FreeInstance SetupExperiment
+FMI2_FUNCTIONS = """GetTypesPlatform GetVersion SetDebugLogging Instantiate FreeInstance
+SetupExperiment
 EnterInitializationMode ExitInitializationMode Terminate Reset GetReal GetInteger GetBoolean
 GetString SetReal SetInteger SetBoolean SetString GetFMUstate SetFMUstate FreeFMUstate
 SerializedFMUstateSize SerializeFMUstate DeSerializeFMUstate GetDirectionalDerivative

@@ -1,0 +1,216 @@
+"""Tests for pyidapbc.costs on trajectories with closed-form costs."""
+
+import numpy as np
+import pytest
+
+from pyidapbc.costs import (
+    TASK_COSTS,
+    J_eff,
+    J_eigen,
+    J_mc,
+    J_mid,
+    J_period,
+    J_reg,
+    TaskCost,
+    Trajectory,
+    matching_residual_eta,
+    matching_residual_gperp,
+    trapezoid,
+)
+
+T = 2.0
+N = 401  # 400 intervals: T/4, T/2, 3T/4 are grid points, grid symmetric about T/2
+OMEGA = 2 * np.pi / T
+A, B, M = 0.3, 0.1, 0.5  # q = A + B sin/cos(omega t), p = M q'
+
+
+@pytest.fixture
+def t() -> np.ndarray:
+    return np.linspace(0.0, T, N)
+
+
+@pytest.fixture
+def t_random() -> np.ndarray:
+    rng = np.random.default_rng(3)
+    return np.sort(np.concatenate([[0.0, T], rng.uniform(0, T, size=150)]))
+
+
+def test_J_reg_closed_form(t: np.ndarray) -> None:
+    q = A + B * np.sin(OMEGA * t)
+    q_star = 0.2
+    # int_0^T (A - q* + B sin)^2 = (A - q*)^2 T + B^2 T / 2
+    assert J_reg(t, q, q_star) == pytest.approx((A - q_star) ** 2 * T + B**2 * T / 2, rel=1e-12)
+    # vector q: sum of the components
+    q2 = np.stack([q, np.full_like(q, 1.0)], axis=1)
+    expected = (A - 0.2) ** 2 * T + B**2 * T / 2 + (1.0 - 0.5) ** 2 * T
+    assert J_reg(t, q2, [0.2, 0.5]) == pytest.approx(expected, rel=1e-12)
+
+
+def test_J_eff_closed_form(t: np.ndarray) -> None:
+    assert J_eff(t, np.full(N, 1.5), alpha3=0.1) == pytest.approx(0.1 * 1.5**2 * T, rel=1e-13)
+    u = np.stack([np.full(N, 2.0), 3.0 * np.cos(OMEGA * t)], axis=1)
+    assert J_eff(t, u, alpha3=0.5) == pytest.approx(0.5 * (4.0 * T + 9.0 * T / 2), rel=1e-12)
+
+
+def test_J_mid(t: np.ndarray, t_random: np.ndarray) -> None:
+    q = A + B * np.sin(OMEGA * t)  # q(T/2) = A
+    assert J_mid(t, q, q_star=0.25, alpha1=4.0) == pytest.approx(2.0 * 0.05**2, rel=1e-12)
+    # T/2 off the grid: a linear q is interpolated exactly; explicit T shorter than the span
+    ql = 1.0 + 2.0 * t_random
+    assert J_mid(t_random, ql, 0.0, alpha1=2.0, T=1.3) == pytest.approx((1 + 1.3) ** 2, rel=1e-12)
+    # t[0] is the time origin: q = A + B cos(wt) has q(t0 + T/2) = A - B != q(t0)
+    qc = A + B * np.cos(OMEGA * t)
+    expected = 2.0 * (A - B - 0.25) ** 2
+    assert J_mid(t + 5.0, qc, 0.25, alpha1=4.0) == pytest.approx(expected, rel=1e-12)
+
+
+def test_J_eigen_symmetric_orbit(t: np.ndarray) -> None:
+    # brake-point orbit: q(t) = q(T - t), p(t) = -p(T - t), p(T/2) = 0
+    q = A + B * np.cos(OMEGA * t)
+    p = -M * B * OMEGA * np.sin(OMEGA * t)
+    kw = dict(lambda1=2.0, alpha2=3.0, lambda2=5.0)
+    assert J_eigen(t, q, p, **kw) == pytest.approx(0.0, abs=1e-12)
+    # the paper's literal form penalises exactly this orbit: max |p(t) - p(T-t)| = 2 max |p|
+    expected = 2.0 * 3.0 * 2 * M * B * OMEGA
+    assert J_eigen(t, q, p, **kw, form="paper") == pytest.approx(expected, rel=1e-12)
+    with pytest.raises(ValueError):
+        J_eigen(t, q, p, form="other")
+
+
+def test_J_eigen_asymmetric_orbit(t: np.ndarray) -> None:
+    q = A + B * np.sin(OMEGA * t)
+    p = M * B * OMEGA * np.cos(OMEGA * t)
+    l1, a2, l2 = 2.0, 3.0, 5.0
+    # q(t) - q(T-t) = 2B sin(wt): max 2B at T/4; p(t) + p(T-t) = 2 p(t): max 2MBw at 0;
+    # p(T/2) = -MBw
+    sym = l1 * (2 * B + a2 * 2 * M * B * OMEGA) + l2 / 2 * (M * B * OMEGA) ** 2
+    paper = l1 * (2 * B + 0.0) + l2 / 2 * (M * B * OMEGA) ** 2
+    assert J_eigen(t, q, p, T, l1, a2, l2) == pytest.approx(sym, rel=1e-12)
+    assert J_eigen(t, q, p, T, l1, a2, l2, form="paper") == pytest.approx(paper, rel=1e-12)
+
+
+def test_J_eigen_nonuniform_grid_interpolation(t_random: np.ndarray) -> None:
+    # linear signals are interpolated exactly at the mirrored times T - t
+    c, d, e = 0.7, -1.2, 0.4
+    q = c * t_random
+    p = d * t_random + e
+    l1, a2, l2 = 1.5, 2.0, 3.0
+    # q(t)-q(T-t) = c(2t-T) -> |c| T; p(t)+p(T-t) = dT + 2e; p(t)-p(T-t) = d(2t-T) -> |d| T
+    tail = l2 / 2 * (d * T / 2 + e) ** 2
+    sym = l1 * (abs(c) * T + a2 * abs(d * T + 2 * e)) + tail
+    paper = l1 * (abs(c) * T + a2 * abs(d) * T) + tail
+    assert J_eigen(t_random, q, p, None, l1, a2, l2) == pytest.approx(sym, rel=1e-12)
+    assert J_eigen(t_random, q, p, None, l1, a2, l2, form="paper") == pytest.approx(
+        paper, rel=1e-12
+    )
+    # a shorter period on the same grid: max over [0, T'/2] of |c (2t - T')| = |c| T'
+    Tp = 1.1
+    tail_p = l2 / 2 * (d * Tp / 2 + e) ** 2
+    expected = l1 * (abs(c) * Tp + a2 * abs(d * Tp + 2 * e)) + tail_p
+    assert J_eigen(t_random, q, p, Tp, l1, a2, l2) == pytest.approx(expected, rel=1e-12)
+
+
+def test_J_eigen_compares_every_sample() -> None:
+    # first half sampled only at 0 and T/2, second half densely, with one spike at 0.8 T:
+    # the spike is only seen through the mirrored time T - 0.8 T = 0.2 T (q interpolated 0)
+    tg = np.concatenate([[0.0], np.linspace(T / 2, T, 11)])
+    q = np.zeros_like(tg)
+    q[np.isclose(tg, 0.8 * T)] = 1.0
+    p = np.zeros_like(tg)
+    assert J_eigen(tg, q, p, lambda1=2.0) == pytest.approx(2.0, rel=1e-12)
+
+
+def test_J_period() -> None:
+    assert J_period(0.3835, 0.38, alpha4=10.0) == pytest.approx(10.0 * 0.0035, rel=1e-12)
+    assert J_period([1.0, -1.0], [0.5, 0.0], alpha4=2.0) == pytest.approx(3.0)
+
+
+def test_J_mc_time_average(t: np.ndarray, t_random: np.ndarray) -> None:
+    eta = np.stack([0.2 * np.cos(OMEGA * t), np.full(N, 0.1), np.zeros(N)], axis=1)
+    assert J_mc(t, eta) == pytest.approx(0.2**2 / 2 + 0.1**2, rel=1e-12)
+    # non-uniform grid: ||eta||^2 = k t is integrated exactly; the sample mean would not be
+    eta_r = np.sqrt(0.5 * t_random)[:, None]
+    assert J_mc(t_random, eta_r) == pytest.approx(0.5 * T / 2, rel=1e-12)
+    assert abs(np.mean(eta_r**2) - 0.5 * T / 2) > 1e-3
+
+
+def test_trapezoid_validation() -> None:
+    assert trapezoid([0.0, 1.0, 3.0], [1.0, 1.0, 1.0]) == pytest.approx(3.0)
+    with pytest.raises(ValueError):
+        trapezoid([0.0, 2.0, 1.0], [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError):
+        J_mid(np.linspace(0, 1, 5), np.zeros(5), 0.0, T=2.0)
+
+
+def test_matching_residuals() -> None:
+    rng = np.random.default_rng(4)
+    n_samples = 20
+    f = rng.normal(size=(n_samples, 3))
+    f_d = rng.normal(size=(n_samples, 3))
+    # electromechanical plant: g = (0, 0, 1/R), g_perp = [[1,0,0],[0,1,0]]
+    g = np.array([0.0, 0.0, 2.0])
+    g_perp = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    r = matching_residual_gperp(g_perp, f, f_d)
+    np.testing.assert_allclose(r, np.sum((f - f_d)[:, :2] ** 2, axis=1), rtol=1e-14)
+    eta = matching_residual_eta(g, f, f_d)
+    np.testing.assert_allclose(eta[:, :2], (f_d - f)[:, :2], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(eta[:, 2], 0.0, atol=1e-14)
+    # state-dependent g: ||eta||^2 = ||g_perp (f - f_d)||^2 for orthonormal g_perp
+    G = rng.normal(size=(n_samples, 3, 1))
+    Gp = np.stack([np.linalg.svd(Gk.T)[2][1:] for Gk in G])  # (N, 2, 3) rows ⟂ g
+    np.testing.assert_allclose(np.einsum("nij,njk->nik", Gp, G), 0.0, atol=1e-13)
+    eta = matching_residual_eta(G, f, f_d)
+    np.testing.assert_allclose(
+        np.sum(eta**2, axis=1), matching_residual_gperp(Gp, f, f_d), rtol=1e-12
+    )
+    # closed loop f + g u with u = g^+ (f_d - f) equals f_d - eta  [eq. statefeedback]
+    u = np.einsum("nij,nj->ni", np.linalg.pinv(G), f_d - f)
+    np.testing.assert_allclose(f + np.einsum("nij,nj->ni", G, u), f_d - eta, atol=1e-12)
+
+
+def test_task_cost_registry_matches_direct_calls(t: np.ndarray) -> None:
+    assert {"J_reg", "J_eff", "J_mid", "J_eigen", "J_period", "J_mc"} <= set(TASK_COSTS)
+    q = A + B * np.sin(OMEGA * t)
+    p = M * B * OMEGA * np.cos(OMEGA * t)
+    Q = 0.38 + 0.01 * t
+    x = np.stack([q, p, Q], axis=1)
+    u = np.full((N, 1), 0.7)
+    eta = 0.01 * x
+    traj = Trajectory(t, x, u, eta, state_names=["q", "p", "Q"])
+    cost = TaskCost(  # eq. num_results_losses
+        {
+            "J_mid": dict(q="q", q_star=0.25, alpha1=3.0),
+            "J_eigen": dict(q=0, p="p", lambda1=2.0, alpha2=0.5, lambda2=4.0),
+            "J_eff": dict(alpha3=0.1),
+            "J_period": dict(Q="Q", alpha4=10.0),
+            "J_mc": {},
+            "reg_Q": dict(cost="J_reg", q=[2], q_star=0.4),
+        },
+        gains={"J_eigen": 0.3, "J_eff": 0.2, "J_period": 0.1, "J_mc": 5.0},
+    )
+    direct = {
+        "J_mid": J_mid(t, q, 0.25, alpha1=3.0),
+        "J_eigen": J_eigen(t, q, p, lambda1=2.0, alpha2=0.5, lambda2=4.0),
+        "J_eff": J_eff(t, u, alpha3=0.1),
+        "J_period": J_period(Q[0], Q[-1], alpha4=10.0),
+        "J_mc": J_mc(t, eta),
+        "reg_Q": J_reg(t, Q, 0.4),
+    }
+    parts = cost.breakdown(traj)
+    assert parts.keys() == direct.keys()
+    for k, v in direct.items():
+        assert parts[k] == pytest.approx(v, rel=1e-14), k
+    assert parts["J_period"] == pytest.approx(10.0 * 0.01 * T, rel=1e-12)
+    total = (
+        direct["J_mid"]
+        + 0.3 * direct["J_eigen"]
+        + 0.2 * direct["J_eff"]
+        + 0.1 * direct["J_period"]
+        + 5.0 * direct["J_mc"]
+        + direct["reg_Q"]
+    )
+    assert cost(traj) == pytest.approx(total, rel=1e-14)
+    with pytest.raises(KeyError):
+        TaskCost({"J_unknown": {}})
+    with pytest.raises(ValueError):
+        TaskCost({"J_eff": {}})(Trajectory(t, x))
