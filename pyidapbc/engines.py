@@ -3,7 +3,9 @@
 Every engine is driven the same way, so that results can be compared element-wise:
 
 1. instantiate the FMU (Co-Simulation interface, one instance named ``fmu``);
-2. set ``parameters`` and ``inputs`` (Real variables only) *before* initialization;
+2. set ``parameters`` and ``inputs`` (Real variables only) *before* initialization.
+   ``parameters`` takes FMI parameters and start values (outputs or locals with ``initial``
+   ``exact``/``approx``, such as states exposed as outputs); ``inputs`` takes FMI inputs;
 3. initialize, then take the first sample at ``t = 0``;
 4. take ``n = round(stop_time / step)`` fixed communication steps, sampling after each, with
    the inputs held constant throughout.
@@ -14,7 +16,8 @@ Engines (``ecospy`` and ``libcosimpy`` are optional; install ``pyidapbc[test]``)
 
 * ``fmpy-cs``: fmpy's ``FMU2Slave``, stepped by an explicit loop in this module.
 * ``ecos``: Ecos (NTNU-IHB) through ``ecospy``; its native library needs the Debian package
-  ``libtbb12``. Ecos addresses variables as ``"<instance>::<variable>"``.
+  ``libtbb12``. Ecos addresses variables as ``"<instance>::<variable>"``. Ecos 0.7.2 does not
+  report an FMU whose ``fmi2DoStep`` fails (time advances, values freeze): compare engines.
 * ``libcosim``: OSP libcosim through ``libcosimpy``; time is counted in integer nanoseconds.
 """
 
@@ -104,31 +107,41 @@ def _plan(
         raise ValueError(f"{path.name}: FMU has no Co-Simulation interface")
     variables = {v.name: v for v in md.modelVariables}
 
-    def lookup(name: str, role: str, causalities: tuple[str, ...]) -> int:
+    def lookup(name: str, role: str) -> int:
         var = variables.get(name)
         if var is None:
             raise ValueError(f"{path.name}: no variable named {name!r} (requested as {role})")
         if var.type != "Real":
             raise ValueError(f"{path.name}: {role} {name!r} is {var.type}; only Real is supported")
-        if var.causality not in causalities:
+        if role == "input":
+            ok = var.causality == "input"
+            expected = "causality 'input'"
+        elif role == "parameter":
+            # A parameter, or the start value of an output/local (FMI: initial exact/approx).
+            ok = var.causality == "parameter" or (
+                var.causality in ("output", "local")
+                and var.variability != "constant"
+                and var.initial in ("exact", "approx")
+            )
+            expected = "causality 'parameter', or an output/local with initial 'exact'/'approx'"
+        else:
+            ok = var.causality != "independent"
+            expected = "a readable variable"
+        if not ok:
             raise ValueError(
-                f"{path.name}: {role} {name!r} has causality {var.causality!r}, "
-                f"expected {' or '.join(causalities)}"
+                f"{path.name}: {role} {name!r} has causality {var.causality!r} "
+                f"(initial {var.initial!r}); expected {expected}"
             )
         return var.valueReference
 
     start: dict[str, float] = {}
     vr: dict[str, int] = {}
-    for role, given, causalities in (
-        ("parameter", parameters or {}, ("parameter",)),
-        ("input", inputs or {}, ("input",)),
-    ):
+    for role, given in (("parameter", parameters or {}), ("input", inputs or {})):
         for name, value in given.items():
-            vr[name] = lookup(name, role, causalities)
+            vr[name] = lookup(name, role)
             start[name] = float(value)
-    readable = ("output", "local", "parameter", "calculatedParameter", "input")
     for name in outputs:
-        vr[name] = lookup(name, "output", readable)
+        vr[name] = lookup(name, "output")
 
     return _Plan(
         fmu=path.resolve(),
