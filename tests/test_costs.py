@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from pyidapbc.control import eta as matching_residual_eta
+from pyidapbc.control import matching_residual_gperp
 from pyidapbc.costs import (
     TASK_COSTS,
     J_eff,
@@ -13,8 +15,6 @@ from pyidapbc.costs import (
     J_reg,
     TaskCost,
     Trajectory,
-    matching_residual_eta,
-    matching_residual_gperp,
     trapezoid,
 )
 

@@ -9,6 +9,7 @@ import sys
 import xml.etree.ElementTree as ET
 import zipfile
 
+import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
@@ -155,3 +156,30 @@ def test_cli_simulate(tmp_path):
     bad = _cli("simulate", "fmus/Microactuator.fmu", "--input", "v=1")
     assert bad.returncode == 2 and "has no input v" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_start_value_bound_to_parameter_is_calculated(tmp_path):
+    """Real x(start = x0): the state's start follows the parameter (initial="calculated")."""
+    from fmpy import simulate_fmu
+
+    path = tmp_path / "Bound.mo"
+    path.write_text("model Bound\n  parameter Real x0 = 1;\n"
+                    "  Real x(start = 2 * x0, fixed = true);\nequation\n"
+                    "  der(x) = -x;\nend Bound;\n")
+    fmu = build(path, tmp_path).fmu
+    assert validate_fmu(str(fmu)) == []
+    res = simulate_fmu(fmu, start_values={"x0": 5.0}, stop_time=1.0, output=["x"])
+    assert res["x"][0] == pytest.approx(10.0)
+    assert res["x"][-1] == pytest.approx(10.0 * np.exp(-1.0), rel=1e-6)
+
+
+def test_model_without_outputs_or_states_is_valid(tmp_path):
+    from fmpy import simulate_fmu
+
+    path = tmp_path / "Quiet.mo"
+    path.write_text("model Quiet\n  parameter Real a = 2;\n  input Real u;\n  Real w;\n"
+                    "equation\n  w = a * u;\nend Quiet;\n")
+    fmu = build(path, tmp_path).fmu
+    assert validate_fmu(str(fmu)) == []
+    res = simulate_fmu(fmu, stop_time=1.0, output=["w"])
+    assert np.all(res["w"] == 0.0)

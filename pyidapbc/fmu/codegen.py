@@ -67,7 +67,8 @@ def layout(model: SymbolicModel) -> list[ScalarVariable]:
         add(v, "calculatedParameter", "fixed", "calculated")
     first_state = len(rows)
     for v in model.states:
-        add(v, "output" if v.is_output else "local", "continuous", "exact")
+        add(v, "output" if v.is_output else "local", "continuous",
+            "calculated" if v.start_expr is not None else "exact")
     for i, v in enumerate(model.states):
         add(Variable(f"der({v.name})", "derivative",
                      unit=_derivative_unit(v.unit), description=f"Time derivative of {v.name}"),
@@ -86,9 +87,9 @@ def _derivative_unit(unit: str | None) -> str | None:
     if not unit:
         return None
     num, _, den = unit.partition("/")
-    factors = [f for f in den.split(".") if f] if den and "(" not in den else None
-    if factors is None:
+    if "(" in den:
         return f"{num}/({den}.s)"
+    factors = [f for f in den.split(".") if f]
     for i, f in enumerate(factors):
         if f == "s" or (f.startswith("s") and f[1:].isdigit()):
             factors[i] = f"s{int(f[1:] or 1) + 1}"
@@ -150,6 +151,7 @@ def generate_model_c(model: SymbolicModel, rows: list[ScalarVariable]) -> str:
     y = [model.output_exprs[v.name] for v in model.outputs]
     w = [model.local_exprs[v.name] for v in model.locals]
     cp = [model.parameter_exprs[v.name] for v in model.calculated_parameters]
+    starts = [v.start_expr for v in model.states if v.start_expr is not None]
     everything = list(dx) + y + w
     jac = sp.Matrix(everything).jacobian(sp.Matrix(xu)) if everything and xu else sp.zeros(0, 0)
     nrow, ncol = len(everything), len(xu)
@@ -186,17 +188,24 @@ def generate_model_c(model: SymbolicModel, rows: list[ScalarVariable]) -> str:
         _array("START", start),
         _array("NOMINAL", nominal),
         f"static const char *const NAMES[] = {{{names}}};",
+        "static const int START_CALCULATED[] = {"
+        + (", ".join("1" if v.start_expr is not None else "0" for v in model.states) or "0")
+        + "};",
         "",
         "const ModelInfo MODEL_INFO = {",
         f'    "{GUID_PLACEHOLDER}", "{model.name}",',
         f"    {len(model.parameters)}, {len(model.calculated_parameters)}, {len(model.states)},"
         f" {len(model.inputs)}, {len(model.outputs)}, {len(model.locals)},",
-        "    START, NOMINAL, NAMES",
+        "    START, NOMINAL, NAMES, START_CALCULATED",
         "};",
         "",
         _c_function("void model_parameters(const double *p, double *cp)",
                     [f"cp[{i}]" for i in range(len(cp))], cp, mapping,
                     unused(cp, ["p", "cp"] if not cp else ["p"])),
+        "",
+        _c_function("void model_start(const double *p, double *x)",
+                    [f"x[{i}]" for i, v in enumerate(model.states) if v.start_expr is not None],
+                    starts, mapping, unused(starts, ["p", "x"] if not starts else ["p"])),
         "",
         _c_function(f"void model_rhs({args}, double *dx)",
                     [f"dx[{i}]" for i in range(len(dx))], list(dx), mapping,
@@ -311,6 +320,8 @@ def generate_model_description(model: SymbolicModel, rows: list[ScalarVariable])
         expr = r.var.symbol if r.var.kind == "state" else model.output_exprs[r.name]
         ET.SubElement(outs, "Unknown", {"index": str(r.index),
                                         "dependencies": _dependencies(expr, runtime_known)})
+    if not len(outs):
+        ms.remove(outs)
     ders = ET.SubElement(ms, "Derivatives")
     for r in rows:
         if r.derivative_of is not None:
@@ -322,6 +333,8 @@ def generate_model_description(model: SymbolicModel, rows: list[ScalarVariable])
     for r in rows:  # ordered by index, as the standard requires
         if r.causality == "calculatedParameter":
             expr = model.parameter_exprs[r.name]
+        elif r.var.kind == "state" and r.initial == "calculated":
+            expr = r.var.start_expr
         elif r.derivative_of is not None:
             expr = model.derivatives[rows[r.derivative_of - 1].name]
         elif r.causality == "output" and r.initial == "calculated":
@@ -330,6 +343,9 @@ def generate_model_description(model: SymbolicModel, rows: list[ScalarVariable])
             continue
         ET.SubElement(init, "Unknown", {"index": str(r.index),
                                         "dependencies": _dependencies(expr, init_known)})
+    for elem in (ders, init):
+        if not len(elem):
+            ms.remove(elem)
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") \
         + "\n"

@@ -8,6 +8,7 @@ used elsewhere in pyidapbc, so that the plant's equations live in the Modelica s
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,7 @@ class Variable:
     description: str | None = None
     start: float | None = None
     is_output: bool = False  # a state declared `output`
+    start_expr: Any = None  # a state's start value bound to parameters (sympy), if any
     min: float | None = None
     max: float | None = None
     nominal: float | None = None
@@ -392,9 +394,15 @@ def _from_flat(flat: dict, src: _Source, name: str, experiment: Experiment) -> S
     states = []
     for n in state_names:
         v = continuous[n]
-        start = _number(src, conv, v.get("start"), f"start value of {n}", known_values)
-        states.append(_variable(n, "state", v, start or 0.0,
-                                is_output=_causality(v) == "Output"))
+        expr = conv(v["start"]).subs(subs_params) if v.get("start") is not None else sp.Integer(0)
+        if not expr.free_symbols <= indep_syms:
+            raise ModelError(f"{src.where(v.get('source_span') or v)}: start value of {n} "
+                             "depends on non-parameters")
+        var = _variable(n, "state", v, float(expr.subs(param_values)),
+                        is_output=_causality(v) == "Output")
+        if expr.free_symbols:  # start = f(parameters): calculated at initialization
+            var = dataclasses.replace(var, start_expr=expr)
+        states.append(var)
     outputs = [_variable(n, "output", continuous[n]) for n in algebraic
                if _causality(continuous[n]) == "Output"]
     local_vars = [_variable(n, "local", continuous[n]) for n in algebraic

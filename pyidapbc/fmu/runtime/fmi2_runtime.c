@@ -114,6 +114,7 @@ static void reset_values(Instance *c) {
     for (int i = 0; i < MODEL_INFO.nu; i++)
         c->r[OFF_U(c) + i] = MODEL_INFO.start[MODEL_INFO.np + MODEL_INFO.nx + i];
     model_parameters(c->r + OFF_P(c), c->r + OFF_CP(c));
+    model_start(c->r + OFF_P(c), c->r + OFF_X(c));
     c->t = 0.0;
     c->h = 0.0;
     c->rtol = 1e-10;
@@ -199,6 +200,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     if (c->mode != MODE_INITIALIZATION)
         return fail(c, "%s only in initialization mode", "fmi2ExitInitializationMode");
     model_parameters(c->r + OFF_P(c), c->r + OFF_CP(c));
+    model_start(c->r + OFF_P(c), c->r + OFF_X(c));
     touch(c);
     update(c);
     c->mode = c->type == fmi2ModelExchange ? MODE_EVENT : MODE_STEP_COMPLETE;
@@ -226,7 +228,11 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     if (!c) return fmi2Error;
     if (nvr == 0) return fmi2OK;
     if (!vr || !value) return fail(c, "%s: null argument", "fmi2GetReal");
-    if (c->mode == MODE_INITIALIZATION) model_parameters(c->r + OFF_P(c), c->r + OFF_CP(c));
+    if (c->mode == MODE_INSTANTIATED || c->mode == MODE_INITIALIZATION) {
+        model_parameters(c->r + OFF_P(c), c->r + OFF_CP(c));
+        model_start(c->r + OFF_P(c), c->r + OFF_X(c));
+        touch(c);
+    }
     update(c);
     for (size_t i = 0; i < nvr; i++) {
         if ((int)vr[i] >= c->nr) {
@@ -249,7 +255,8 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     for (size_t i = 0; i < nvr; i++) {
         int k = (int)vr[i];
         int settable = (k < OFF_CP(c) && before_init) ||
-                       (k >= OFF_X(c) && k < OFF_DX(c) && before_init) ||
+                       (k >= OFF_X(c) && k < OFF_DX(c) && before_init &&
+                        !MODEL_INFO.start_calculated[k - OFF_X(c)]) ||
                        (k >= OFF_U(c) && k < OFF_Y(c));
         if (k >= c->nr || !settable) {
             logmsg(c, fmi2Error, "logStatusError",

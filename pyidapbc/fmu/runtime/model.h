@@ -19,12 +19,15 @@ typedef struct {
     const double *start;    /* start values of parameters, states and inputs, in r[] order */
     const double *nominal;  /* nominal values of the states */
     const char *const *names; /* variable names, by value reference */
+    const int *start_calculated; /* per state: start value computed from parameters */
 } ModelInfo;
 
 extern const ModelInfo MODEL_INFO;
 
 /* calculated parameters from independent ones */
 void model_parameters(const double *p, double *cp);
+/* start values of the states whose start is bound to parameters (others untouched) */
+void model_start(const double *p, double *x);
 /* derivatives dx = F(t, x, u, p) */
 void model_rhs(double t, const double *x, const double *u, const double *p, double *dx);
 /* derivatives, outputs and locals */
