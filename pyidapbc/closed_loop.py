@@ -1,0 +1,303 @@
+"""The plant FMU under IDA-PBC feedback: ``x' = f + g beta(x) = f_d - eta`` [section 3.1].
+
+Continuous feedback through FMI 2.0 Model Exchange: at every right-hand-side evaluation the
+FMU gives ``f = F(x, 0)`` and ``g = dF/du``, the control law gives ``u = g^+ (f_d - f)``, and the
+FMU gives ``x' = F(x, u)``.  Two engines compute the same thing:
+
+- ``"native"``: a C kernel (Dormand-Prince 5(4), dense output) that calls the FMU's fmi2
+  functions directly; polynomial dictionaries only.  This is the fast path used by the search.
+- ``"python"``: scipy ``solve_ivp`` with the FMU called through ctypes; any dictionary.
+
+Failures (FMU error status, NaN/Inf, leaving the admissible domain, step-size collapse, the
+time budget) never raise: they end the run with a flagged :class:`ClosedLoopResult`.
+A sampled variant (zero-order hold at step ``h``, the plant FMU in Co-Simulation) is
+:func:`simulate_sampled`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import native
+from .control import beta, eta
+from .dictionary import PolynomialLibrary
+from .fmu.instance import FMIError
+from .plant import Plant
+from .target import TargetSystem
+
+FloatArray = NDArray[np.float64]
+STATUS = ("ok", "fmu_error", "nonfinite", "domain", "step_collapse", "budget", "max_steps",
+          "bad_problem")
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Integration settings and failure limits of one closed-loop run."""
+
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_step: float = 0.0  # 0: unlimited
+    time_budget: float = 0.0  # seconds of wall time per run, 0: unlimited
+    max_steps: int = 200_000
+    domain: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+@dataclass
+class ClosedLoopResult:
+    """A closed-loop trajectory on the output grid; entries after a failure are NaN."""
+
+    t: FloatArray
+    x: FloatArray  # (N, n)
+    u: FloatArray  # (N, m)
+    eta: FloatArray  # (N, n)
+    status: str = "ok"
+    t_end: float = 0.0  # time reached
+    n_rhs: int = 0
+    n_steps: int = 0
+    wall: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def message(self) -> str:
+        return "ok" if self.ok else f"{self.status} at t = {self.t_end:.6g}"
+
+
+class _Problem(ctypes.Structure):
+    _fields_ = [
+        ("component", ctypes.c_void_p), ("set_time", ctypes.c_void_p),
+        ("set_states", ctypes.c_void_p), ("get_der", ctypes.c_void_p),
+        ("set_real", ctypes.c_void_p), ("dir_der", ctypes.c_void_p),
+        ("n", ctypes.c_int), ("m", ctypes.c_int),
+        ("u_vr", ctypes.c_void_p), ("der_vr", ctypes.c_void_p),
+        ("T", ctypes.c_int), ("E", ctypes.c_void_p), ("th_H", ctypes.c_void_p),
+        ("nJ", ctypes.c_int), ("J_ij", ctypes.c_void_p), ("th_J", ctypes.c_void_p),
+        ("nR", ctypes.c_int), ("R_ij", ctypes.c_void_p), ("th_R", ctypes.c_void_p),
+        ("R_factor", ctypes.c_int), ("lo", ctypes.c_void_p), ("hi", ctypes.c_void_p),
+        ("rtol", ctypes.c_double), ("atol", ctypes.c_double), ("h0", ctypes.c_double),
+        ("max_step", ctypes.c_double), ("budget", ctypes.c_double),
+        ("max_steps", ctypes.c_int),
+    ]
+
+
+def _ptr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+class ClosedLoop:
+    """A plant under the IDA-PBC feedback of a target system."""
+
+    def __init__(self, plant: Plant, target: TargetSystem,
+                 options: SimulationOptions | None = None, engine: str = "auto") -> None:
+        if target.n_states != plant.n:
+            raise ValueError(f"target has {target.n_states} states, plant {plant.n}")
+        self.plant, self.target = plant, target
+        self.options = options or SimulationOptions()
+        unknown = set(self.options.domain) - set(plant.state_names)
+        if unknown:
+            raise ValueError(f"domain names unknown states {sorted(unknown)}")
+        lib = target.library
+        polynomial = isinstance(lib, PolynomialLibrary) and int(lib.exponents.max(initial=0)) <= 16
+        if engine == "auto":
+            engine = "native" if polynomial else "python"
+        if engine == "native" and not polynomial:
+            raise ValueError("the native engine needs a polynomial dictionary of degree <= 16")
+        if engine not in ("native", "python"):
+            raise ValueError(f"unknown engine {engine!r}")
+        self.engine = engine
+        n = plant.n
+        self._lo = np.full(n, -np.inf)
+        self._hi = np.full(n, np.inf)
+        for name, (lo, hi) in self.options.domain.items():
+            i = plant.state_names.index(name)
+            self._lo[i], self._hi[i] = lo, hi
+        if engine == "native":
+            self._setup_native()
+
+    # -- right-hand side, one point (python engine, and for analysis) -------------------------
+    def evaluate(self, x: np.ndarray, t: float = 0.0) -> tuple[FloatArray, FloatArray,
+                                                               FloatArray]:
+        """``(x', u, eta)`` at one state: ``u = beta(x)`` and ``x' = F(x, u)``."""
+        f, g = self.plant.f_g(x[None, :], t)
+        f_d = self.target.f_d(x[None, :])
+        u = beta(g, f, f_d)[0]
+        dx = self.plant.instance.derivatives(x, u, t)
+        return dx, u, eta(g, f, f_d)[0]
+
+    # -- native engine -------------------------------------------------------------------------
+    def _setup_native(self) -> None:
+        self._lib = native.load("closed_loop")
+        self._lib.cl_simulate.restype = ctypes.c_int
+        self._lib.cl_simulate.argtypes = [ctypes.POINTER(_Problem), ctypes.c_void_p,
+                                          ctypes.c_double, ctypes.c_double, ctypes.c_int,
+                                          ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                          ctypes.c_void_p, ctypes.c_void_p]
+        inst = self.plant.instance
+        dll = inst._fmu.dll
+        fn = {k: ctypes.cast(getattr(dll, k), ctypes.c_void_p).value for k in (
+            "fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2SetReal",
+            "fmi2GetDirectionalDerivative")}
+        md = inst.model_description
+        self._u_vr = np.array([inst.variables[n].valueReference for n in inst.input_names],
+                              dtype=np.uint32)
+        self._der_vr = np.array([d.variable.valueReference for d in md.derivatives],
+                                dtype=np.uint32)
+        self._E = np.ascontiguousarray(self.target.library.exponents, dtype=np.int32)
+        s = self.target.structure
+        self._J_ij = np.array(s.J_d_entries or [(0, 0)], dtype=np.int32)
+        self._R_ij = np.array(s.R_d_entries or [(0, 0)], dtype=np.int32)
+        p = _Problem()
+        p.component = inst._fmu.component
+        p.set_time, p.set_states = fn["fmi2SetTime"], fn["fmi2SetContinuousStates"]
+        p.get_der, p.set_real = fn["fmi2GetDerivatives"], fn["fmi2SetReal"]
+        p.dir_der = fn["fmi2GetDirectionalDerivative"]
+        p.n, p.m = self.plant.n, self.plant.m
+        p.u_vr, p.der_vr = _ptr(self._u_vr), _ptr(self._der_vr)
+        p.T, p.E = len(self._E), _ptr(self._E)
+        p.nJ, p.J_ij = len(s.J_d_entries), _ptr(self._J_ij)
+        p.nR, p.R_ij = len(s.R_d_entries), _ptr(self._R_ij)
+        p.R_factor = int(s.psd)
+        p.lo, p.hi = _ptr(self._lo), _ptr(self._hi)
+        o = self.options
+        p.rtol, p.atol, p.h0 = o.rtol, o.atol, 0.0
+        p.max_step, p.budget, p.max_steps = o.max_step, o.time_budget, o.max_steps
+        self._problem = p
+
+    def _simulate_native(self, x0: np.ndarray, t: FloatArray) -> ClosedLoopResult:
+        n, m, N = self.plant.n, self.plant.m, len(t)
+        theta = np.ascontiguousarray(self.target.effective_theta.reshape(-1, len(self._E)))
+        nJ = len(self.target.structure.J_d_entries)
+        th_H = np.ascontiguousarray(theta[0])
+        th_J = np.ascontiguousarray(theta[1:1 + nJ]) if nJ else np.zeros(1)
+        th_R = np.ascontiguousarray(theta[1 + nJ:]) if len(theta) > 1 + nJ else np.zeros(1)
+        p = self._problem
+        p.th_H, p.th_J, p.th_R = _ptr(th_H), _ptr(th_J), _ptr(th_R)
+        X = np.full((N, n), np.nan)
+        U = np.full((N, m), np.nan)
+        ETA = np.full((N, n), np.nan)
+        info = np.zeros(5)
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        tt = np.ascontiguousarray(t, dtype=float)
+        start = time.perf_counter()
+        code = self._lib.cl_simulate(ctypes.byref(p), _ptr(x0), float(t[0]), float(t[-1]), N,
+                                     _ptr(tt), _ptr(X), _ptr(U), _ptr(ETA), _ptr(info))
+        wall = time.perf_counter() - start
+        return ClosedLoopResult(t.copy(), X, U, ETA, STATUS[code], float(info[0]),
+                                int(info[1]), int(info[2]), wall)
+
+    # -- python engine ------------------------------------------------------------------------
+    def _simulate_python(self, x0: np.ndarray, t: FloatArray) -> ClosedLoopResult:
+        from scipy.integrate import solve_ivp
+
+        o, n, m, N = self.options, self.plant.n, self.plant.m, len(t)
+        start = time.perf_counter()
+        counter = [0]
+
+        class _Stop(Exception):
+            def __init__(self, status: str, at: float) -> None:
+                self.status, self.at = status, at
+
+        def rhs(tt: float, x: np.ndarray) -> np.ndarray:
+            counter[0] += 1
+            if o.time_budget and time.perf_counter() - start > o.time_budget:
+                raise _Stop("budget", tt)
+            if np.any(x < self._lo) or np.any(x > self._hi):
+                raise _Stop("domain", tt)
+            try:
+                dx = self.evaluate(x, tt)[0]
+            except FMIError:
+                raise _Stop("fmu_error", tt) from None
+            except np.linalg.LinAlgError:
+                raise _Stop("nonfinite", tt) from None
+            if not np.all(np.isfinite(dx)):
+                raise _Stop("nonfinite", tt)
+            return dx
+
+        X = np.full((N, n), np.nan)
+        U = np.full((N, m), np.nan)
+        ETA = np.full((N, n), np.nan)
+        status, t_end, n_steps = "ok", float(t[-1]), 0
+        try:
+            if np.any(x0 < self._lo) or np.any(x0 > self._hi):
+                raise _Stop("domain", float(t[0]))
+            sol = solve_ivp(rhs, (t[0], t[-1]), x0, method="RK45", t_eval=t, rtol=o.rtol,
+                            atol=o.atol, max_step=o.max_step or np.inf)
+            k = sol.y.shape[1]
+            X[:k] = sol.y.T
+            n_steps = len(sol.t)
+            if sol.status != 0:
+                status, t_end = "step_collapse", float(sol.t[-1]) if k else float(t[0])
+        except _Stop as stop:
+            status, t_end = stop.status, stop.at
+        for i in range(N):
+            if np.all(np.isfinite(X[i])):
+                try:
+                    _, U[i], ETA[i] = self.evaluate(X[i], float(t[i]))
+                except FMIError:
+                    X[i] = np.nan
+        return ClosedLoopResult(t.copy(), X, U, ETA, status, t_end, counter[0], n_steps,
+                                time.perf_counter() - start)
+
+    # -- public --------------------------------------------------------------------------------
+    def simulate(self, x0: np.ndarray, T: float, n_output: int = 201,
+                 t_eval: np.ndarray | None = None) -> ClosedLoopResult:
+        """Closed loop from ``x0`` over ``[0, T]``; ``x``, ``u``, ``eta`` on the output grid."""
+        t = np.linspace(0.0, T, n_output) if t_eval is None else np.asarray(t_eval, float)
+        x0 = np.asarray(x0, dtype=float)
+        if self.engine == "native":
+            return self._simulate_native(x0, t)
+        return self._simulate_python(x0, t)
+
+
+def simulate_sampled(plant_fmu: str, closed_loop: ClosedLoop, x0: np.ndarray, T: float,
+                     h: float) -> ClosedLoopResult:
+    """Sampled IDA-PBC: ``u_k = beta(x(t_k))`` held over ``[t_k, t_k + h)`` (zero-order hold),
+    the plant FMU advanced by Co-Simulation ``fmi2DoStep``; for comparison with the continuous
+    feedback (the error is first order in ``h``)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    plant = closed_loop.plant
+    md = read_model_description(plant_fmu)
+    unzip = extract(plant_fmu)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="sampled")
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    steps = int(round(T / h))
+    t = h * np.arange(steps + 1)
+    X = np.full((steps + 1, plant.n), np.nan)
+    U = np.full((steps + 1, plant.m), np.nan)
+    ETA = np.full((steps + 1, plant.n), np.nan)
+    start = time.perf_counter()
+    status = "ok"
+    slave.instantiate()
+    try:
+        slave.setupExperiment(startTime=0.0)
+        params = {k: v for k, v in plant.parameters.items() if k in vr}
+        slave.setReal([vr[k] for k in params], list(params.values()))
+        slave.setReal([vr[s] for s in plant.state_names], list(map(float, x0)))
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        x_vrs = [vr[s] for s in plant.state_names]
+        u_vrs = [vr[s] for s in plant.input_names]
+        for k in range(steps + 1):
+            X[k] = slave.getReal(x_vrs)
+            _, U[k], ETA[k] = closed_loop.evaluate(X[k], float(t[k]))
+            if k == steps:
+                break
+            slave.setReal(u_vrs, list(U[k]))
+            slave.doStep(float(t[k]), h)
+    except Exception:  # noqa: BLE001 - a failed run is flagged, not raised
+        status = "fmu_error"
+    finally:
+        slave.terminate()
+        slave.freeInstance()
+    return ClosedLoopResult(t, X, U, ETA, status, float(t[-1]), 0, steps,
+                            time.perf_counter() - start)

@@ -1,0 +1,123 @@
+"""The plant ``x' = f(x) + g(x) u`` [pH_affine]: numbers from the FMU, symbols from Modelica.
+
+``f`` and ``g`` are evaluated through the FMU's Model Exchange interface (``g`` from
+``fmi2GetDirectionalDerivative`` with respect to the inputs); the symbolic twin comes from the
+same Modelica source, so the plant's equations are never retyped.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from .errors import UserError
+from .fmu.frontend import SymbolicModel, load_model
+from .fmu.instance import ModelExchangeInstance
+
+
+class Plant:
+    """A control-affine FMU plant with its symbolic twin."""
+
+    def __init__(self, fmu: str | Path, model: str | Path | SymbolicModel,
+                 parameters: dict[str, float] | None = None, check: bool = True) -> None:
+        self.fmu = Path(fmu)
+        self.symbolic = model if isinstance(model, SymbolicModel) else load_model(model)
+        unknown = sorted(set(parameters or {}) - {v.name for v in self.symbolic.parameters})
+        if unknown:
+            raise UserError(f"{self.symbolic.source}: model {self.symbolic.name} has no "
+                            f"parameter {unknown[0]!r}")
+        self.parameters = self.symbolic.parameter_values | {
+            k: float(v) for k, v in (parameters or {}).items()}
+        self.instance = ModelExchangeInstance(self.fmu, parameters)
+        self.state_names = list(self.instance.state_names)
+        self.input_names = list(self.instance.input_names)
+        if (self.state_names != self.symbolic.state_names
+                or self.input_names != self.symbolic.input_names):
+            raise UserError(f"{self.fmu}: states/inputs {self.state_names}/{self.input_names} do "
+                            f"not match {self.symbolic.source} "
+                            f"({self.symbolic.state_names}/{self.symbolic.input_names})")
+        self.n, self.m = len(self.state_names), len(self.input_names)
+        if check:
+            self.check(np.random.default_rng(0).uniform(0.1, 1.0, size=(8, self.n)))
+
+    # -- numbers through the FMU ------------------------------------------------------------
+    def F(self, X: np.ndarray, U: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """``der(x)`` for a batch of states ``(N, n)`` and inputs ``(N, m)``."""
+        X, U = np.atleast_2d(X), np.atleast_2d(U)
+        return np.array([self.instance.derivatives(x, u, t) for x, u in zip(X, U, strict=True)])
+
+    def f_g(self, X: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Drift ``f(x) = F(x, 0)`` ``(N, n)`` and input matrix ``g(x) = dF/du`` ``(N, n, m)``."""
+        X = np.atleast_2d(X)
+        zero = np.zeros(self.m)
+        f = np.empty((len(X), self.n))
+        g = np.empty((len(X), self.n, self.m))
+        for i, x in enumerate(X):
+            self.instance.derivatives(x, zero, t, out=f[i])
+            g[i] = self.instance.input_jacobian()
+        return f, g
+
+    def f(self, X: np.ndarray) -> np.ndarray:
+        return self.f_g(X)[0]
+
+    def g(self, X: np.ndarray) -> np.ndarray:
+        return self.f_g(X)[1]
+
+    def check(self, X: np.ndarray, tol: float = 1e-8) -> None:
+        """Raise UserError unless the FMU is control-affine at ``X`` and agrees with the source."""
+        f, g = self.f_g(X)
+        rng = np.random.default_rng(1)
+        for u in (rng.normal(size=self.m), 10 * rng.normal(size=self.m)):
+            F = self.F(X, np.tile(u, (len(X), 1)))
+            err = np.max(np.abs(F - f - g @ u)) / max(1.0, float(np.max(np.abs(F))))
+            if err > tol:
+                raise UserError(f"{self.fmu}: plant is not control-affine in "
+                                f"{self.input_names} (deviation {err:.2g} > {tol:g})")
+        F_sym = self.symbolic.substitute_parameters(self.symbolic.rhs(), self.parameters)
+        fn = sp.lambdify([list(self.symbolic.x), list(self.symbolic.u)], list(F_sym), "numpy")
+        u = rng.normal(size=self.m)
+        num = self.F(X, np.tile(u, (len(X), 1)))
+        sym = np.array([np.asarray(fn(x, u), dtype=float) for x in X])
+        err = np.max(np.abs(num - sym)) / max(1.0, float(np.max(np.abs(sym))))
+        if err > tol:
+            raise UserError(f"{self.fmu} disagrees with {self.symbolic.source} (relative "
+                            f"difference {err:.2g}): rebuild the FMU from the Modelica source")
+
+    # -- g^+ and g_perp [matchingconditions, statefeedback] -----------------------------------
+    @staticmethod
+    def g_plus(g: np.ndarray) -> np.ndarray:
+        """Left pseudo-inverse ``g^+ = (g' g)^-1 g'`` for a batch ``(N, n, m)`` -> ``(N, m, n)``."""
+        return np.linalg.pinv(g)
+
+    @staticmethod
+    def g_perp(g: np.ndarray) -> np.ndarray:
+        """Full-rank left annihilator ``g_perp g = 0``, orthonormal rows, ``(N, n - m, n)``."""
+        u, s, _ = np.linalg.svd(g, full_matrices=True)
+        m = g.shape[-1]
+        return np.swapaxes(u[..., :, m:], -1, -2)
+
+    # -- symbols -------------------------------------------------------------------------------
+    def symbolic_f_g(self, numeric: bool = True) -> tuple[sp.Matrix, sp.Matrix]:
+        """``f(x)`` and ``g(x)`` in sympy, parameters substituted unless ``numeric=False``."""
+        f, g = self.symbolic.control_affine()
+        if numeric:
+            f = self.symbolic.substitute_parameters(f, self.parameters)
+            g = self.symbolic.substitute_parameters(g, self.parameters)
+        return f, g
+
+    def symbolic_g_perp(self, numeric: bool = True) -> sp.Matrix:
+        """A full-rank left annihilator of ``g(x)`` in sympy (rows span the left null space)."""
+        _, g = self.symbolic_f_g(numeric)
+        rows = g.T.nullspace()
+        return sp.Matrix.vstack(*[r.T for r in rows])
+
+    def close(self) -> None:
+        self.instance.close()
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
