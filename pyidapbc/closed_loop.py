@@ -194,55 +194,64 @@ class ClosedLoop:
 
     # -- python engine ------------------------------------------------------------------------
     def _simulate_python(self, x0: np.ndarray, t: FloatArray) -> ClosedLoopResult:
-        from scipy.integrate import solve_ivp
+        from scipy.integrate import RK45
 
         o, n, m, N = self.options, self.plant.n, self.plant.m, len(t)
         start = time.perf_counter()
         counter = [0]
 
         class _Stop(Exception):
-            def __init__(self, status: str, at: float) -> None:
-                self.status, self.at = status, at
+            def __init__(self, status: str) -> None:
+                self.status = status
 
         def rhs(tt: float, x: np.ndarray) -> np.ndarray:
             counter[0] += 1
-            if o.time_budget and time.perf_counter() - start > o.time_budget:
-                raise _Stop("budget", tt)
-            if np.any(x < self._lo) or np.any(x > self._hi):
-                raise _Stop("domain", tt)
             try:
                 dx = self.evaluate(x, tt)[0]
             except FMIError:
-                raise _Stop("fmu_error", tt) from None
+                raise _Stop("fmu_error") from None
             except np.linalg.LinAlgError:
-                raise _Stop("nonfinite", tt) from None
+                raise _Stop("nonfinite") from None
             if not np.all(np.isfinite(dx)):
-                raise _Stop("nonfinite", tt)
+                raise _Stop("nonfinite")
             return dx
 
         X = np.full((N, n), np.nan)
-        U = np.full((N, m), np.nan)
-        ETA = np.full((N, n), np.nan)
-        status, t_end, n_steps = "ok", float(t[-1]), 0
+        status, t_now, steps, i_out = "ok", float(t[0]), 0, 0
         try:
             if np.any(x0 < self._lo) or np.any(x0 > self._hi):
-                raise _Stop("domain", float(t[0]))
-            sol = solve_ivp(rhs, (t[0], t[-1]), x0, method="RK45", t_eval=t, rtol=o.rtol,
-                            atol=o.atol, max_step=o.max_step or np.inf)
-            k = sol.y.shape[1]
-            X[:k] = sol.y.T
-            n_steps = len(sol.t)
-            if sol.status != 0:
-                status, t_end = "step_collapse", float(sol.t[-1]) if k else float(t[0])
+                raise _Stop("domain")
+            solver = RK45(rhs, t[0], x0, t[-1], rtol=o.rtol, atol=o.atol,
+                          max_step=o.max_step or np.inf)
+            while i_out < N and t[i_out] <= t[0]:
+                X[i_out] = x0
+                i_out += 1
+            while solver.status == "running":
+                if o.time_budget and time.perf_counter() - start > o.time_budget:
+                    raise _Stop("budget")
+                if steps >= o.max_steps:
+                    raise _Stop("max_steps")
+                message = solver.step()
+                if solver.status == "failed":
+                    raise _Stop("step_collapse" if "step size" in str(message) else "nonfinite")
+                steps += 1
+                dense = solver.dense_output()
+                while i_out < N and t[i_out] <= solver.t:
+                    X[i_out] = dense(t[i_out])
+                    i_out += 1
+                t_now = solver.t
+                if np.any(solver.y < self._lo) or np.any(solver.y > self._hi):
+                    raise _Stop("domain")
         except _Stop as stop:
-            status, t_end = stop.status, stop.at
-        for i in range(N):
-            if np.all(np.isfinite(X[i])):
-                try:
-                    _, U[i], ETA[i] = self.evaluate(X[i], float(t[i]))
-                except FMIError:
-                    X[i] = np.nan
-        return ClosedLoopResult(t.copy(), X, U, ETA, status, t_end, counter[0], n_steps,
+            status = stop.status
+        U = np.full((N, m), np.nan)
+        ETA = np.full((N, n), np.nan)
+        for i in range(i_out):
+            try:
+                _, U[i], ETA[i] = self.evaluate(X[i], float(t[i]))
+            except FMIError:
+                X[i] = np.nan
+        return ClosedLoopResult(t.copy(), X, U, ETA, status, float(t_now), counter[0], steps,
                                 time.perf_counter() - start)
 
     # -- public --------------------------------------------------------------------------------

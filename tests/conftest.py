@@ -65,3 +65,39 @@ def assert_close(actual: np.ndarray, expected: np.ndarray, rtol: float, name: st
     scale = max(float(np.max(np.abs(expected))), 1e-12)
     err = float(np.max(np.abs(np.asarray(actual) - expected))) / scale
     assert err <= rtol, f"{name}: relative error {err:.3g} > {rtol:.1g}"
+
+
+@pytest.fixture(scope="session")
+def plant(microactuator):
+    from pyidapbc.plant import Plant
+
+    with Plant(MICROACTUATOR_FMU, microactuator) as p:
+        yield p
+
+
+def exact_regulation_design(parameters: dict[str, float], q_star: float = 0.3,
+                            alpha: float = 0.5, gamma: float = 4.0, r: float = 1.0):
+    """An exact IDA-PBC design for the microactuator, regulating q to q_star.
+
+    J_d = [0 1 0; -1 0 alpha; 0 -alpha 0], R_d = diag(0, b, r) and
+    H_d = p^2/(2m) + k/2 (q - q0)^2 - Q^3/(6 alpha A eps) + c1 z + gamma/2 z^2,
+    z = Q + alpha q - (Q* + alpha q*), c1 = Q*^2/(2 alpha A eps), Q*^2 = 2 A eps k (q0 - q*).
+    The p-row of the matching condition reads -dH_d/dq + alpha dH_d/dQ = -k (q - q0)
+    - Q^2/(2 A eps): the Q^3 term produces the electrostatic force and any function of z is
+    in the kernel, so matching is exact; (q*, 0, Q*) is a strict minimum of H_d for these
+    alpha and gamma, and dH_d/dt = -b (p/m)^2 - r (dH_d/dQ)^2 <= 0.
+    """
+    from pyidapbc.dictionary import PolynomialLibrary
+    from pyidapbc.target import TargetSystem
+
+    q, p, Q = sp.symbols("q p Q", real=True)
+    k, q0, m, b = (parameters[n] for n in ("k", "q0", "m", "b"))
+    Ae = parameters["A"] * parameters["eps"]
+    Q_star = float(np.sqrt(2 * Ae * k * (q0 - q_star)))
+    z = Q + alpha * q - (Q_star + alpha * q_star)
+    H_d = (p**2 / (2 * m) + k / 2 * (q - q0) ** 2 - Q**3 / (6 * alpha * Ae)
+           + Q_star**2 / (2 * alpha * Ae) * z + gamma / 2 * z**2)
+    J_d = sp.Matrix([[0, 1, 0], [-1, 0, alpha], [0, -alpha, 0]])
+    R_d = sp.diag(0, b, r)
+    library = PolynomialLibrary(["q", "p", "Q"], degree=3)
+    return TargetSystem.from_sympy(library, sp.expand(H_d), J_d, R_d, symbols=[q, p, Q]), Q_star
