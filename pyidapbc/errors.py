@@ -22,6 +22,24 @@ class BuildError(UserError):
     """The C tool chain is missing or failed."""
 
 
+class ConfigError(UserError):
+    """An invalid study file: ``<file>: <dotted.key>: <what is wrong>`` on one line.
+
+    ``key`` is None for problems of the file as a whole (unreadable, unknown top-level key);
+    line breaks in ``message`` are folded into spaces.
+    """
+
+    def __init__(self, file: str, key: str | None, message: str) -> None:
+        self.file = str(file)
+        self.key = key
+        self.message = " ".join(part.strip() for part in str(message).splitlines())
+        prefix = f"{self.file}: {key}: " if key else f"{self.file}: "
+        super().__init__(prefix + self.message)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.file, self.key, self.message))
+
+
 def cli_main(func: Callable[..., int | None]) -> Callable[..., int]:
     """Wrap a CLI entry point: a UserError prints one line to stderr and sets the exit code."""
 
