@@ -184,6 +184,7 @@ class PlantConfig:
     model_name: str
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
     state_start: dict[str, float]
     parameter_defaults: dict[str, float]
 
@@ -366,6 +367,7 @@ class SearchConfig:
     sparsity: Literal["mask", "complexity", "both"] = "both"
     inner_least_squares: bool = True
     workers: int = 1
+    seed_hamiltonian: str | None = None
 
     @property
     def n_workers(self) -> int:
@@ -375,6 +377,8 @@ class SearchConfig:
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["objectives"] = list(self.objectives)
+        if self.seed_hamiltonian is None:
+            del out["seed_hamiltonian"]
         return out
 
 
@@ -791,6 +795,7 @@ def _read_fmu(ctx: _Ctx, key: str, fmu: Path) -> dict[str, Any]:
         "model_name": md.modelName,
         "states": tuple(states),
         "inputs": tuple(v.name for v in real if v.causality == "input"),
+        "outputs": tuple(v.name for v in real if v.causality == "output" and v.name not in states),
         "state_start": {s: start(by_name[s]) for s in states if s in by_name},
         "parameters": {v.name: start(v) for v in real if v.causality == "parameter"},
     }
@@ -840,6 +845,7 @@ def _parse_plant(ctx: _Ctx, data: Any) -> PlantConfig:
         model_name=info["model_name"],
         state_names=info["states"],
         input_names=info["inputs"],
+        output_names=info["outputs"],
         state_start=info["state_start"],
         parameter_defaults=info["parameters"],
     )
@@ -1057,7 +1063,7 @@ def _parse_simulation(ctx: _Ctx, data: Any, task: TaskConfig) -> SimulationConfi
     return SimulationConfig(rtol, atol, n_output, max_step, budget)
 
 
-def _parse_search(ctx: _Ctx, data: Any, target: TargetConfig) -> SearchConfig:
+def _parse_search(ctx: _Ctx, data: Any, target: TargetConfig, plant: PlantConfig) -> SearchConfig:
     allowed = tuple(f.name for f in fields(SearchConfig))
     sec = _Section(ctx, "search", data, allowed)
     d = SearchConfig()
@@ -1081,8 +1087,14 @@ def _parse_search(ctx: _Ctx, data: Any, target: TargetConfig) -> SearchConfig:
             "factor L_d of R_d = L_d L_d^T); set one of them to false",
         )
     workers = sec.get("workers", _int(0), d.workers)
+    seed_h = sec.get("seed_hamiltonian", _str, None)
+    if seed_h is not None and seed_h not in plant.output_names:
+        raise sec.error("seed_hamiltonian", f"{seed_h!r} is not an output of {plant.fmu.name} "
+                        f"(outputs: {', '.join(plant.output_names) or 'none'})")
+    if seed_h is not None and plant.model is None:
+        raise sec.error("seed_hamiltonian", "needs plant.model (the symbolic twin)")
     return SearchConfig(
-        algorithm, population, generations, seed, objectives, sparsity, inner, workers
+        algorithm, population, generations, seed, objectives, sparsity, inner, workers, seed_h
     )
 
 
@@ -1137,7 +1149,7 @@ def _build(ctx: _Ctx, data: dict[str, Any], stem: str, path: Path | None, text: 
     dictionary = _parse_dictionary(ctx, data.get("dictionary", _MISSING), plant.state_names)
     target = _parse_target(ctx, data.get("target", _MISSING), plant.state_names)
     simulation = _parse_simulation(ctx, data.get("simulation", _MISSING), task)
-    search = _parse_search(ctx, data.get("search", _MISSING), target)
+    search = _parse_search(ctx, data.get("search", _MISSING), target, plant)
     refine = _parse_refine(ctx, data.get("refine", _MISSING), search)
     output = _parse_output(ctx, data.get("output", _MISSING), name)
     return Study(

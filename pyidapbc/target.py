@@ -373,6 +373,19 @@ class TargetSystem:
         return A * self._masks[self.JR_slice]
 
     # ------------------------------------------------------------------ sympy
+    def f_d_linear_map_H(self, X: ArrayLike) -> FloatArray:
+        """B(X) = d f_d / d theta_H, shape (N, n, n_terms), for fixed J_d and R_d.
+
+        f_d = (J_d - R_d) dH_d/dx is linear in the H_d coefficients:
+        ``f_d(X) = B(X) @ theta[H_d_slice]`` (exactly, including the masks), with
+        B = (J_d - R_d) dPhi^T.  Together with :meth:`f_d_linear_map` this makes the matching
+        condition bilinear, solvable by alternating least squares.
+        """
+        X = self._check_X(X)
+        ev = self.evaluate(X)
+        B = np.einsum("nij,ntj->nit", ev.J_d - ev.R_d, self.library._gradient(X))
+        return B * self._masks[self.H_d_slice]
+
     def to_sympy(
         self, symbols: Sequence[sympy.Symbol] | None = None
     ) -> tuple[sympy.Expr, sympy.Matrix, sympy.Matrix]:

@@ -8,6 +8,7 @@ right-hand-side evaluation costs a few foreign calls and no Python-side allocati
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import shutil
 from pathlib import Path
@@ -48,7 +49,8 @@ class ModelExchangeInstance:
         self._fmu = FMU2Model(guid=md.guid, unzipDirectory=self._unzip,
                               modelIdentifier=md.modelExchange.modelIdentifier,
                               instanceName=instance_name)
-        self._fmu.instantiate()
+        self.messages: collections.deque[str] = collections.deque(maxlen=20)
+        self._fmu.instantiate(callbacks=self._quiet_callbacks())
         try:
             self._fmu.setupExperiment(startTime=0.0)
             for name, value in (parameters or {}).items():
@@ -65,6 +67,27 @@ class ModelExchangeInstance:
             self.close()
             raise
         self._bind()
+
+    def _quiet_callbacks(self) -> object:
+        """FMU log messages are kept in ``self.messages`` (last 20), not printed: a search
+        evaluates many designs that fail by design."""
+        from fmpy import fmi2
+
+        def logger(env: object, name: bytes, status: int, category: bytes, message: bytes) -> None:
+            self.messages.append(message.decode("utf-8", "replace"))
+
+        cb = fmi2.fmi2CallbackFunctions()
+        cb.logger = fmi2.fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2.defaultCallbacks.allocateMemory
+        cb.freeMemory = fmi2.defaultCallbacks.freeMemory
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # noqa: BLE001 - without the proxy, messages stay unformatted
+            pass
+        self._callbacks = cb  # keep alive as long as the instance
+        return cb
 
     def _bind(self) -> None:
         dll, c = self._fmu.dll, self._fmu.component

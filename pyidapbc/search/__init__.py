@@ -1,0 +1,1 @@
+"""Multi-objective IDA-PBC search: problem, inner matching solve, evaluation, refinement."""

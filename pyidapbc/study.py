@@ -1,0 +1,246 @@
+"""``python -m pyidapbc.study STUDY.toml``: run an IDA-PBC design study end to end.
+
+config -> plant -> evolutionary search -> refinement -> results folder.  Progress per phase
+(a bar on a terminal, plain log lines otherwise); a checkpoint after every generation;
+Ctrl-C stops cleanly after the current generation and says how to resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError, cli_main
+
+log = logging.getLogger("pyidapbc.study")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pyidapbc.study", description=__doc__)
+    p.add_argument("study", help="study file (TOML), e.g. studies/orbit.toml")
+    p.add_argument("--out", default=None, help="results folder (default: output.dir)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="evaluation processes (default: search.workers; 0 = all cores)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="evaluate on an existing Dask cluster (scheduler address)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument("--seed", type=int, default=None, help="override search.seed")
+    p.add_argument("--quick", action="store_true",
+                   help="small population and few generations (smoke runs, CI)")
+    return p
+
+
+class Progress:
+    """A progress bar on a terminal, plain log lines otherwise."""
+
+    def __init__(self, phase: str, total: int, done: int = 0) -> None:
+        self.phase, self.total, self.done = phase, total, done
+        self.start = time.perf_counter()
+        self.evals = 0
+        self.bar = None
+        if sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, desc=phase, unit="gen",
+                            dynamic_ncols=True)
+
+    def update(self, row: dict) -> None:
+        self.done = row["generation"]
+        self.evals += row.get("batch", 0)
+        best = {k[5:]: v for k, v in row.items() if k.startswith("best_")}
+        text = " ".join(f"{k}={v:.3g}" for k, v in best.items())
+        elapsed = time.perf_counter() - self.start
+        rate = row["evaluations_run"] / elapsed if elapsed > 0 else 0.0
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{text} evals/s={rate:.0f}")
+            self.bar.update(self.done - self.bar.n)
+        else:
+            left = self.total - self.done
+            per = elapsed / max(1, row["generations_run"])
+            log.info("%s %d/%d %s evals/s=%.0f failures=%d eta=%.0fs", self.phase, self.done,
+                     self.total, text, rate, row["failures"], left * per)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _setup_logging(out: Path) -> None:
+    root = logging.getLogger("pyidapbc")
+    root.setLevel(logging.INFO)
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    fmt = logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S")
+    file_handler = logging.FileHandler(out / "run.log", encoding="utf-8")
+    file_handler.setFormatter(fmt)
+    console = logging.StreamHandler(sys.stderr)
+    console.setFormatter(logging.Formatter("%(message)s"))
+    root.addHandler(file_handler)
+    root.addHandler(console)
+
+
+def _select(front: list, names: tuple[str, ...], which: tuple[str, ...]) -> dict[str, int]:
+    """Indices of the best-matching, best-task and knee designs of an (ok) front."""
+    ok = [i for i, e in enumerate(front) if not e.failed]
+    if not ok:
+        return {}
+    out: dict[str, int] = {}
+    if "best_matching" in which:
+        out["best_matching"] = min(ok, key=lambda i: front[i].objectives["matching"])
+    if "best_task" in which:
+        out["best_task"] = min(ok, key=lambda i: front[i].objectives["task"])
+    if "knee" in which:
+        # closest to the ideal point in normalized (task, log10 matching) space
+        F = np.array([[front[i].objectives["task"],
+                       np.log10(max(front[i].objectives["matching"], 1e-30))] for i in ok])
+        span = np.ptp(F, axis=0)
+        span[span == 0] = 1.0
+        d = np.linalg.norm((F - F.min(axis=0)) / span, axis=1)
+        out["knee"] = ok[int(np.argmin(d))]
+    return out
+
+
+def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
+    """The whole study; returns the summary written to ``out/summary.json``."""
+    from . import results
+    from .search.evaluator import Evaluator
+    from .search.refine import merit, refine
+    from .search.run import evolve, load_checkpoint
+
+    stop = {"flag": False}
+
+    def on_sigint(signum: int, frame: object) -> None:
+        if stop["flag"]:
+            raise KeyboardInterrupt
+        stop["flag"] = True
+        log.info("interrupt: stopping after the current generation (Ctrl-C again to abort)")
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    t_start = time.perf_counter()
+    try:
+        with Evaluator(study, workers, dask) as evaluator:
+            problem = evaluator.local
+            results.write_study_copy(out, study)
+            checkpoint = load_checkpoint(out) if resume else None
+            if resume and checkpoint is None:
+                log.info("no checkpoint in %s: starting from the beginning", out)
+            done = checkpoint.generation if checkpoint else 0
+            bar = Progress("search", study.search.generations, done)
+            counters = {"evaluations_run": 0, "generations_run": 0}
+            history: list[dict] = list(checkpoint.history) if checkpoint else []
+
+            def progress(row: dict) -> None:
+                counters["evaluations_run"] += study.search.population
+                counters["generations_run"] += 1
+                bar.update(row | counters)
+                history.append(row)
+                results.write_history(out, history)
+
+            state = evolve(study, evaluator, out, resume=resume, progress=progress,
+                           stop=lambda: stop["flag"])
+            bar.close()
+            if state.generation < study.search.generations:
+                raise _Interrupted(state.generation)
+            t_search = time.perf_counter() - t_start
+
+            # the final front, re-evaluated for its metrics
+            X = state.algorithm.opt.get("X")
+            front = evaluator.map(list(X), inner=False)  # X is already projected
+            front.sort(key=lambda e: (e.failed, e.objectives["task"]))
+            results.write_pareto(out, problem, front)
+            results.write_history(out, state.history)
+            picks = _select(front, study.search.objectives, study.refine.select)
+            log.info("front: %d designs (%d failed); %s", len(front),
+                     sum(e.failed for e in front),
+                     ", ".join(f"{k} task={front[i].objectives['task']:.3g} "
+                               f"matching={front[i].objectives['matching']:.3g}"
+                               for k, i in picks.items()))
+            refined = {}
+            if study.refine.enabled:
+                seen: dict[int, str] = {}
+                for name, i in picks.items():
+                    if i in seen:  # the same design under two names: refine it once
+                        refined[name] = refined[seen[i]]
+                        continue
+                    seen[i] = name
+                    t0 = time.perf_counter()
+                    r = refine(evaluator, front[i], study.refine)
+                    refined[name] = r
+                    log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
+                             "(%d iterations, %d evaluations, %.1fs)", name,
+                             r.start.objectives["task"], r.result.objectives["task"],
+                             r.start.objectives["matching"], r.result.objectives["matching"],
+                             r.iterations, r.evaluations, time.perf_counter() - t0)
+            candidates = [r.result for r in refined.values()] or \
+                [front[i] for i in picks.values()] or front[:1]
+            eps = study.refine.eps_matching
+            selected = min(candidates, key=lambda e: merit(e, eps))
+            extra = {
+                "search": {"generations": state.generation, "evaluations": state.evaluations,
+                           "failures": state.failures, "seconds": t_search,
+                           "front_size": len(front), "workers": workers},
+                "refined": {k: {"start": r.start.objectives, "result": r.result.objectives,
+                                "iterations": r.iterations, "evaluations": r.evaluations,
+                                "improved": r.improved} for k, r in refined.items()},
+                "seconds": time.perf_counter() - t_start,
+            }
+            summary = results.write_summary(out, study, problem, selected, extra)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    return summary
+
+
+class _Interrupted(Exception):
+    def __init__(self, generation: int) -> None:
+        self.generation = generation
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from .config import load_study
+
+    study = load_study(args.study)
+    if args.quick:
+        study = study.quick()
+    if args.seed is not None:
+        study = dataclasses.replace(study, search=dataclasses.replace(study.search,
+                                                                      seed=args.seed))
+    workers = study.search.n_workers if args.workers is None else (args.workers or
+                                                                   study.search.n_workers)
+    if args.workers is not None and args.workers < 0:
+        raise UserError(f"--workers {args.workers}: expected a number >= 0")
+    out = Path(args.out) if args.out else study.output.dir
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{out}: cannot create the results folder ({exc.strerror})") from None
+    _setup_logging(out)
+    log.info("study %s (%s): %s, %d x %d, %d worker(s) -> %s", study.name, study.path,
+             study.search.algorithm, study.search.population, study.search.generations,
+             workers, out)
+    try:
+        summary = run(study, out, workers, args.dask, args.resume)
+    except _Interrupted as stop:
+        cmd = f"python -m pyidapbc.study {args.study} --out {out} --resume"
+        if args.quick:
+            cmd += " --quick"
+        print(f"interrupted after generation {stop.generation}; checkpoint saved in {out}. "
+              f"Resume with: {cmd}", file=sys.stderr)
+        return 130
+    sel = summary["selected"]
+    log.info("selected: task=%.4g mean_eta_sq=%.3g n_terms=%d; results in %s",
+             sel["objectives"]["task"], sel["metrics"].get("mean_eta_sq") or float("nan"),
+             sel["n_terms"], out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
