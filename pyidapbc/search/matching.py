@@ -58,7 +58,8 @@ def project(target: TargetSystem, X: np.ndarray, f: np.ndarray, g_perp: np.ndarr
     ``f`` (N, n) is the plant drift and ``g_perp`` (N, n - m, n) the left annihilator of g at
     ``X``; coefficients stay within ``|xi| <= bound``.  Each sweep solves for the active
     J_d/R_d coefficients, then for the active H_d coefficients (a scale-free step:
-    H_d -> s H_d, J_d, R_d -> J_d/s, R_d/s leaves f_d unchanged, the ridge keeps that scale).  A step that does not lower the residual is undone.
+    H_d -> s H_d, J_d, R_d -> J_d/s, R_d/s leaves f_d unchanged, the ridge keeps that scale).
+    A step that does not lower the residual is undone.
     """
     rows = (g_perp @ f[:, :, None]).ravel()
     best = residual(target, X, f, g_perp)
