@@ -92,6 +92,11 @@ class DesignProblem:
     """Everything needed to evaluate designs of one study (one FMU instance per process)."""
 
     def __init__(self, study: Study) -> None:
+        from threadpoolctl import threadpool_limits
+
+        # one BLAS thread: the same summation order in every process, so that serial,
+        # parallel and distributed runs give identical numbers (processes fill the cores)
+        self._blas = threadpool_limits(limits=1)
         self.study = study
         p = study.plant
         self.plant = Plant(p.fmu, p.model if p.model is not None else _no_model(p.fmu),

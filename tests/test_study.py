@@ -1,0 +1,194 @@
+"""The study CLI end to end: quick runs, results folder contract, identity of serial and
+parallel runs, kill-and-resume, Ctrl-C, refinement never worse than its start."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from .conftest import ROOT
+
+STUDIES = ROOT / "studies"
+
+
+def small_study(tmp_path: Path, base: str = "regulation", population: int = 8,
+                generations: int = 3, refine: bool = False) -> Path:
+    """A copy of a shipped study with absolute plant paths and a small search."""
+    text = (STUDIES / f"{base}.toml").read_text()
+    text = text.replace('"../fmus/', f'"{ROOT}/fmus/').replace('"../models/', f'"{ROOT}/models/')
+    lines = []
+    for line in text.splitlines():
+        key = line.split("=")[0].strip()
+        if key == "population":
+            line = f"population = {population}"
+        elif key == "generations":
+            line = f"generations = {generations}"
+        elif key == "enabled":
+            line = f"enabled = {'true' if refine else 'false'}"
+        elif key == "max_iter":
+            line = "max_iter = 3"
+        elif key == "dir":
+            line = f'dir = "{tmp_path / "results"}"'
+        lines.append(line)
+    path = tmp_path / f"{base}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pyidapbc.study", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=timeout, check=False)
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.parametrize("base", ["regulation", "orbit"])
+def test_quick_run_writes_the_results_contract(tmp_path, base):
+    out = tmp_path / "out"
+    proc = cli(str(STUDIES / f"{base}.toml"), "--quick", "--out", str(out), "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    for name in ("summary.json", "pareto.csv", "history.csv", "study.toml", "study.json",
+                 "run.log", "checkpoint.pkl"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    assert s["task"] == base
+    assert s["plant"]["states"] == ["q", "p", "Q"] and s["plant"]["inputs"] == ["u"]
+    assert set(s["plant"]["parameters"]) == {"k", "q0", "m", "b", "R", "A", "eps"}
+    assert set(s["x0"]) == {"q", "p", "Q"} and s["horizon"] > 0
+    sel = s["selected"]
+    syms = {n: sp.Symbol(n) for n in ("q", "p", "Q")}
+    for expr in [sel["H_d"], sel["u"], *sel["eta"], *sum(sel["J_d"], []), *sum(sel["R_d"], [])]:
+        parsed = sp.sympify(expr, locals=syms)
+        assert parsed.free_symbols <= set(syms.values())  # parameters are substituted
+    J = sp.Matrix([[sp.sympify(e, locals=syms) for e in row] for row in sel["J_d"]])
+    assert sp.simplify(J + J.T) == sp.zeros(3, 3)
+    assert isinstance(sel["n_terms"], int) and sel["n_terms"] > 0
+    assert {"task", "matching", "complexity"} <= set(sel["objectives"])
+    assert sel["metrics"]["mean_eta_sq"] == pytest.approx(sel["objectives"]["matching"])
+    assert sel["metrics"]["mean_eta_sq"] < 1e-6  # the seeded inner least squares matches
+    hist = read_csv(out / "history.csv")
+    assert [int(r["generation"]) for r in hist] == [1, 2]
+    assert {"best_task", "median_matching", "hypervolume", "failures"} <= set(hist[0])
+    pareto = read_csv(out / "pareto.csv")
+    assert pareto and "H_d[q]" in pareto[0] and "n_terms" in pareto[0]
+    if base == "orbit":
+        assert "x0[Q]" in pareto[0] and 0.0 <= s["x0"]["Q"] <= 1.5
+
+
+def test_serial_and_parallel_runs_are_identical(tmp_path):
+    study = small_study(tmp_path, generations=2, refine=True)
+    a, b = tmp_path / "serial", tmp_path / "parallel"
+    pa = cli(str(study), "--out", str(a), "--workers", "1")
+    pb = cli(str(study), "--out", str(b), "--workers", "2")
+    assert pa.returncode == 0 and pb.returncode == 0, pa.stderr + pb.stderr
+    assert (a / "pareto.csv").read_text() == (b / "pareto.csv").read_text()
+    sa = json.loads((a / "summary.json").read_text())["selected"]
+    sb = json.loads((b / "summary.json").read_text())["selected"]
+    assert sa["objectives"] == sb["objectives"] and sa["H_d"] == sb["H_d"]
+
+
+def _generation(out: Path) -> int:
+    try:
+        with open(out / "checkpoint.pkl", "rb") as fh:
+            return pickle.load(fh).generation
+    except (FileNotFoundError, EOFError, pickle.UnpicklingError):
+        return 0
+
+
+def test_kill_and_resume_gives_the_same_front(tmp_path):
+    study = small_study(tmp_path, generations=6)
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    assert cli(str(study), "--out", str(ref), "--workers", "1").returncode == 0
+    proc = subprocess.Popen([sys.executable, "-m", "pyidapbc.study", str(study), "--out",
+                             str(killed), "--workers", "1"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while _generation(killed) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    stopped_at = _generation(killed)
+    assert 1 <= stopped_at < 6, "the run was not interrupted mid-search"
+    resumed = cli(str(study), "--out", str(killed), "--workers", "2", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert (killed / "pareto.csv").read_text() == (ref / "pareto.csv").read_text()
+    hist = read_csv(killed / "history.csv")
+    assert [int(r["generation"]) for r in hist] == list(range(1, 7))
+
+
+def test_ctrl_c_checkpoints_and_says_how_to_resume(tmp_path):
+    study = small_study(tmp_path, generations=200)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pyidapbc.study", str(study), "--out",
+                             str(out), "--workers", "1"], cwd=ROOT, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while _generation(out) < 1 and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert "--resume" in err and "Traceback" not in err
+    assert _generation(out) >= 1
+
+
+def test_bad_study_file_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((STUDIES / "regulation.toml").read_text().replace("[search]", "[serach]"))
+    proc = cli(str(bad))
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "serach" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_refinement_is_never_worse_and_failures_are_penalized(tmp_path):
+    from pyidapbc.config import load_study
+    from pyidapbc.search.evaluator import Evaluator
+    from pyidapbc.search.problem import PENALTY
+    from pyidapbc.search.refine import merit, refine
+
+    study = load_study(small_study(tmp_path, base="orbit", refine=True))
+    with Evaluator(study, workers=1) as ev:
+        problem = ev.local
+        seeds = problem.seed_vectors(8, np.random.default_rng(0))
+        start = next(e for e in ev.map(list(seeds[1:])) if not e.failed)
+        r = refine(ev, start, study.refine)
+        eps = study.refine.eps_matching
+        assert merit(r.result, eps) <= merit(start, eps)
+        assert r.evaluations > 0
+        # H_d = 10 Q^4 with R_d[2,2] = -10: the charge blows up in finite time
+        names = problem.target.param_names
+        theta = np.zeros(problem.genome.n_params)
+        theta[names.index("H_d[Q^4]")] = 10.0
+        theta[names.index("R_d[2,2][1]")] = -10.0
+        wild = problem.genome.encode(theta, np.ones(len(theta), bool), np.array([0.6]))
+        bad = problem.evaluate(wild, inner=False)
+        assert bad.failed and bad.objectives["task"] >= PENALTY
+
+
+@pytest.mark.skipif(os.environ.get("PYIDAPBC_SKIP_DASK") == "1", reason="dask disabled")
+def test_dask_cluster_gives_the_serial_result(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    study = small_study(tmp_path, generations=2)
+    serial = tmp_path / "serial"
+    assert cli(str(study), "--out", str(serial), "--workers", "1").returncode == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        out = tmp_path / "dask"
+        proc = cli(str(study), "--out", str(out), "--dask", cluster.scheduler_address)
+        assert proc.returncode == 0, proc.stderr
+    assert (out / "pareto.csv").read_text() == (serial / "pareto.csv").read_text()
