@@ -1,0 +1,90 @@
+"""The search targets of the study issue, measured (numbers printed, not a timed test).
+
+    python benchmarks/study_targets.py [--skip-full] [--out results/benchmarks]
+
+1. regulation.toml: a design with mean ||eta||^2 <= 1e-10 and |q(T) - q*| <= 1e-3;
+2. orbit.toml: mean ||eta||^2 <= 1e-8 over the period with ||x(T) - x0|| <= 1e-3;
+3. wall time of the default orbit study (target <= 5 min on 2 cores) and of --quick
+   (target <= 1 min);
+4. parallel efficiency at 2 workers (target >= 70%): the same 6-generation search with 1 and 2
+   workers, efficiency = t1 / (2 t2).
+Each study runs through the CLI exactly as a user runs it; the numbers come from the
+summary.json it writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(study: Path, out: Path, *extra: str) -> tuple[float, dict]:
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "pyidapbc.study", str(study), "--out", str(out),
+                           *extra], cwd=ROOT, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{study} failed:\n{proc.stderr}")
+    return wall, json.loads((out / "summary.json").read_text())
+
+
+def small(study: Path, tmp: Path, generations: int) -> Path:
+    text = study.read_text().replace('"../', f'"{ROOT}/')
+    lines = [f"generations = {generations}" if ln.split("=")[0].strip() == "generations" else
+             "enabled = false" if ln.split("=")[0].strip() == "enabled" else ln
+             for ln in text.splitlines()]
+    path = tmp / study.name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(ROOT / "results" / "benchmarks"))
+    ap.add_argument("--skip-full", action="store_true", help="only --quick and efficiency")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    studies = ROOT / "studies"
+    lines = []
+    if not args.skip_full:
+        wall, s = run(studies / "regulation.toml", out / "regulation", "--workers", "2")
+        m = s["selected"]["metrics"]
+        eta, err = m["mean_eta_sq"], m["final_error"]
+        lines.append(f"regulation: mean_eta_sq={eta:.3g} (<= 1e-10 {verdict(eta <= 1e-10)}), "
+                     f"|q(T)-q*|={err:.3g} (<= 1e-3 {verdict(err <= 1e-3)}), wall={wall:.0f}s")
+        wall, s = run(studies / "orbit.toml", out / "orbit", "--workers", "2")
+        m = s["selected"]["metrics"]
+        eta, closure = m["mean_eta_sq"], m["closure"]
+        lines.append(f"orbit: mean_eta_sq={eta:.3g} (<= 1e-8 {verdict(eta <= 1e-8)}), "
+                     f"closure={closure:.3g} (<= 1e-3 {verdict(closure <= 1e-3)}), "
+                     f"task={s['selected']['objectives']['task']:.4g}")
+        lines.append(f"orbit default study wall={wall:.0f}s (<= 300 s {verdict(wall <= 300)})")
+    wall, _ = run(studies / "orbit.toml", out / "orbit-quick", "--quick", "--workers", "2")
+    lines.append(f"orbit --quick wall={wall:.1f}s (<= 60 s {verdict(wall <= 60)})")
+    tmp = out / "efficiency"
+    tmp.mkdir(exist_ok=True)
+    study = small(studies / "orbit.toml", tmp, generations=6)
+    t1, s1 = run(study, tmp / "w1", "--workers", "1")
+    t2, s2 = run(study, tmp / "w2", "--workers", "2")
+    search1, search2 = s1["search"]["seconds"], s2["search"]["seconds"]
+    eff = search1 / (2 * search2)
+    same = s1["selected"]["objectives"] == s2["selected"]["objectives"]
+    lines.append(f"parallel efficiency at 2 workers (search phase) = {eff:.0%} "
+                 f"(>= 70% {verdict(eff >= 0.7)}); t1={search1:.1f}s t2={search2:.1f}s; "
+                 f"identical results: {same}")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
