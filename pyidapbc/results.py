@@ -57,6 +57,9 @@ def write_summary(out: Path, study: Study, problem: DesignProblem, selected: Eva
             "states": list(problem.state_names),
             "inputs": list(problem.plant.input_names),
             "parameters": dict(problem.plant.parameters),
+            "units": {v.name: v.unit for v in (problem.plant.symbolic.states
+                                               + problem.plant.symbolic.inputs
+                                               + problem.plant.symbolic.parameters)},
         },
         "x0": record.pop("x0"),
         "horizon": study.task.horizon,

@@ -155,3 +155,33 @@ def test_sampled_feedback_converges_first_order(plant):
         errs.append(np.max(np.abs(s.x - cl.simulate(X0, 2.0, t_eval=s.t).x)))
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
     assert np.all((ratios > 1.8) & (ratios < 2.2)), errs
+
+
+def test_fmu_error_status_is_flagged(plant):
+    """An FMU call returning fmi2Error ends the run flagged 'fmu_error' in both engines."""
+    import ctypes
+
+    from pyidapbc.fmu.instance import FMIError
+
+    target, _ = exact_regulation_design(plant.parameters)
+    native = ClosedLoop(plant, target, engine="native")
+    @ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_double),
+                      ctypes.c_size_t)
+    def failing_get_derivatives(component, dx, n):
+        return 3  # fmi2Error
+
+    real = native._problem.get_der
+    native._problem.get_der = ctypes.cast(failing_get_derivatives, ctypes.c_void_p).value
+    try:
+        res = native.simulate(X0, 1.0)
+    finally:
+        native._problem.get_der = real
+    assert res.status == "fmu_error" and res.t_end == 0.0 and np.isnan(res.x).all()
+
+    python = ClosedLoop(plant, target, engine="python")
+
+    def broken(*args, **kwargs):
+        raise FMIError("fmi2GetDerivatives returned status 3")
+
+    python.evaluate = broken
+    assert python.simulate(X0, 1.0).status == "fmu_error"

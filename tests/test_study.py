@@ -68,6 +68,9 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
     assert s["task"] == base
     assert s["plant"]["states"] == ["q", "p", "Q"] and s["plant"]["inputs"] == ["u"]
     assert set(s["plant"]["parameters"]) == {"k", "q0", "m", "b", "R", "A", "eps"}
+    assert s["plant"]["units"]["q"] == "m" and s["plant"]["units"]["u"] == "V"
+    assert s["plant"]["units"]["k"] == "N/m" and s["horizon"] == pytest.approx(
+        {"regulation": 3.0, "orbit": 1.0}[base])  # s
     assert set(s["x0"]) == {"q", "p", "Q"} and s["horizon"] > 0
     sel = s["selected"]
     syms = {n: sp.Symbol(n) for n in ("q", "p", "Q")}
