@@ -128,9 +128,12 @@ QUICK_POPULATION = 8
 QUICK_GENERATIONS = 2
 QUICK_MAX_ITER = 5
 
+#: Weights whose default is not 1: the terminal term is off unless asked for (paper's J_reg).
+WEIGHT_DEFAULTS = {"alpha_final": 0.0}
+
 #: Cost weights of each task kind, in the order of the paper's equations.
 TASK_WEIGHTS: dict[str, tuple[str, ...]] = {
-    "regulation": ("gamma1", "alpha3"),
+    "regulation": ("gamma1", "alpha3", "alpha_final"),
     "orbit": (
         "alpha1",
         "lambda1",
@@ -228,13 +231,14 @@ class TaskConfig:
         w = self.weights
         T = self.horizon
         if self.kind == "regulation":
-            return TaskCost(
-                {
-                    "J_reg": {"q": self.position, "q_star": self.q_star},
-                    "J_eff": {"alpha3": w["alpha3"]},
-                },
-                gains={"J_eff": w["gamma1"]},
-            )
+            terms: dict[str, dict[str, Any]] = {
+                "J_reg": {"q": self.position, "q_star": self.q_star},
+                "J_eff": {"alpha3": w["alpha3"]},
+            }
+            if w["alpha_final"] > 0:
+                terms["J_final"] = {"q": self.position, "q_star": self.q_star,
+                                    "alpha": w["alpha_final"]}
+            return TaskCost(terms, gains={"J_eff": w["gamma1"]})
         terms: dict[str, dict[str, Any]] = {
             "J_mid": {"q": self.position, "q_star": self.q_star, "alpha1": w["alpha1"], "T": T},
             "J_eigen": {
@@ -921,7 +925,7 @@ def _parse_task(ctx: _Ctx, data: Any, plant: PlantConfig) -> TaskConfig:
         raise sec.error(
             "q_star", f"{q_star:g} is outside the domain [{lo:g}, {hi:g}] (task.domain.{position})"
         )
-    weights = {w: sec.get(w, _float(0.0), 1.0) for w in TASK_WEIGHTS[kind]}
+    weights = {w: sec.get(w, _float(0.0), WEIGHT_DEFAULTS.get(w, 1.0)) for w in TASK_WEIGHTS[kind]}
     eigen_form = sec.get("eigen_form", _choice(EIGEN_FORMS), "symmetric")
     return TaskConfig(
         kind=kind,

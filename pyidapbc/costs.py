@@ -31,6 +31,7 @@ Selector = int | str | Sequence[int | str]
 
 __all__ = [
     "J_eff",
+    "J_final",
     "J_eigen",
     "J_mc",
     "J_mid",
@@ -96,6 +97,14 @@ def J_reg(t: ArrayLike, q: ArrayLike, q_star: ArrayLike) -> float:
     t = _grid(t)
     q = _signal(t, q, "q")
     return trapezoid(t, np.sum((q - np.asarray(q_star, dtype=float)) ** 2, axis=1))
+
+
+def J_final(t: ArrayLike, q: ArrayLike, q_star: ArrayLike, alpha: float = 1.0) -> float:
+    """Terminal cost  J_final = alpha (q(T) - q*)^2, an optional addition to the paper's
+    J_reg [eq. Jtask_regulation]: the integral barely sees a millimetre offset at the end."""
+    t = _grid(t)
+    q = _signal(t, q, "q")
+    return float(alpha * np.sum((q[-1] - np.asarray(q_star, dtype=float)) ** 2))
 
 
 def J_eff(t: ArrayLike, u: ArrayLike, alpha3: float = 1.0) -> float:
@@ -244,6 +253,11 @@ def register_task_cost(name: str) -> Callable[[TaskTerm], TaskTerm]:
 @register_task_cost("J_reg")
 def _task_reg(traj: Trajectory, *, q: Selector, q_star: ArrayLike) -> float:
     return J_reg(traj.t, traj.state(q), q_star)
+
+
+@register_task_cost("J_final")
+def _task_final(traj: Trajectory, *, q: Selector, q_star: ArrayLike, alpha: float) -> float:
+    return J_final(traj.t, traj.state(q), q_star, alpha)
 
 
 @register_task_cost("J_eff")

@@ -97,7 +97,8 @@ def test_regulation_study_loads() -> None:
     assert s.output.dir == ROOT / "results" / "regulation"
     assert s.toml_text == (STUDIES / "regulation.toml").read_text(encoding="utf-8")
     cost = s.task.task_cost()
-    assert set(cost.terms) == {"J_reg", "J_eff"}
+    assert set(cost.terms) == {"J_reg", "J_eff", "J_final"}  # J_final: alpha_final > 0
+    assert cost.terms["J_final"]["alpha"] == s.task.weights["alpha_final"] > 0
     assert cost.gains == {"J_eff": s.task.weights["gamma1"]}
 
 

@@ -186,3 +186,12 @@ def test_task_cost_registry_matches_direct_calls(t: np.ndarray) -> None:
         TaskCost({"J_unknown": {}})
     with pytest.raises(ValueError):
         TaskCost({"J_eff": {}})(Trajectory(t, x))
+
+
+def test_J_final_is_the_terminal_offset() -> None:
+    from pyidapbc.costs import J_final
+
+    t = np.linspace(0.0, 2.0, 11)
+    q = 0.3 + 0.1 * np.exp(-t)
+    assert J_final(t, q, 0.3, alpha=100.0) == pytest.approx(100.0 * (0.1 * np.exp(-2.0)) ** 2)
+    assert J_final(t, q, q[-1]) == 0.0

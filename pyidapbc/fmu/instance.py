@@ -158,6 +158,18 @@ class ModelExchangeInstance:
             self._g[:, k] = self._col
         return self._g.copy()
 
+    def state_jacobian(self) -> np.ndarray:
+        """``dF/dx`` ``(nx, nx)`` at the current point (states, inputs and time as last set),
+        one ``fmi2GetDirectionalDerivative`` per state; column ``k`` is ``dF/dx_k``."""
+        A = np.empty((self.nx, self.nx))
+        for k, d in enumerate(self.model_description.derivatives):
+            known = (ctypes.c_uint * 1)(d.variable.derivative.valueReference)
+            self._check(self._f["fmi2GetDirectionalDerivative"](
+                self._c, self._der_vr, self._nx_c, known, 1, self._one, self._col_p),
+                "fmi2GetDirectionalDerivative")
+            A[:, k] = self._col
+        return A
+
     def get(self, names: list[str]) -> np.ndarray:
         """Values of named variables at the current point."""
         vrs = (ctypes.c_uint * len(names))(*[self.variables[n].valueReference for n in names])
