@@ -8,6 +8,7 @@ Modelica source; ``round_expr`` gives the displayed (rounded) form.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import sympy as sp
 
@@ -58,3 +59,78 @@ def closed_forms(plant: Plant, target: TargetSystem) -> ClosedForms:
     eta = (f_d - f - g * u).applyfunc(sp.expand)
     return ClosedForms(syms, sp.expand(H_d), J_d.applyfunc(sp.expand),
                        R_d.applyfunc(sp.expand), f_d, u, eta)
+
+
+# -- LaTeX, Python and C ------------------------------------------------------------------------
+def to_latex(forms: ClosedForms, digits: int = 4) -> dict[str, str]:
+    """LaTeX of the rounded closed forms (display; the exact ones stay in summary.json)."""
+    def r(e: sp.Expr) -> sp.Expr:
+        return round_expr(sp.sympify(e), digits)
+
+    return {
+        "H_d": sp.latex(r(forms.H_d)),
+        "J_d": sp.latex(forms.J_d.applyfunc(r)),
+        "R_d": sp.latex(forms.R_d.applyfunc(r)),
+        "u": sp.latex(forms.u.applyfunc(r)),
+        "eta": sp.latex(forms.eta.applyfunc(r)),
+    }
+
+
+def _functions(forms: ClosedForms) -> dict[str, list[sp.Expr]]:
+    closed = forms.f_d - forms.eta  # x' = f_d - eta [section 3.1]
+    return {"H_d": [forms.H_d], "u": list(forms.u), "eta": list(forms.eta),
+            "f_d": list(forms.f_d), "closed_loop": list(closed)}
+
+
+def to_python(forms: ClosedForms) -> str:
+    """A standalone Python module (numpy only): one function per closed form, taking the
+    state as separate arguments, vectorized over numpy arrays."""
+    from sympy.printing.numpy import NumPyPrinter
+
+    names = [s.name for s in forms.symbols]
+    args = ", ".join(names)
+    printer = NumPyPrinter({"fully_qualified_modules": True})
+    lines = ['"""IDA-PBC design exported by pyidapbc (closed forms, parameters substituted)."""',
+             "", "import numpy", "", f"STATES = {names!r}", ""]
+    for name, exprs in _functions(forms).items():
+        body = [printer.doprint(e) for e in exprs]
+        ret = body[0] if len(body) == 1 else "numpy.array([" + ", ".join(
+            f"numpy.broadcast_to({b}, numpy.shape({names[0]}))" for b in body) + "])"
+        lines += [f"def {name}({args}):", f"    return {ret}", "", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write_exports(out: Path, forms: ClosedForms) -> list[Path]:
+    """``design.tex``, ``design.py`` and ``design.c`` in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    tex = to_latex(forms)
+    latex = "\n".join(f"{k} = {v}" for k, v in tex.items())
+    files = {"design.tex": latex + "\n", "design.py": to_python(forms), "design.c": to_c(forms)}
+    for name, text in files.items():
+        (out / name).write_text(text, encoding="utf-8")
+    return [out / n for n in files]
+
+
+def to_c(forms: ClosedForms) -> str:
+    """C99 functions ``double H_d(const double *x)``, ``void u(const double *x, double *out)``,
+    ... with common-subexpression elimination (the same printer as the FMU back end)."""
+    from .fmu.codegen import _Printer
+
+    mapping = {s: sp.Symbol(f"x[{i}]") for i, s in enumerate(forms.symbols)}
+    printer = _Printer()
+    parts = ["/* IDA-PBC design exported by pyidapbc: closed forms, parameters substituted. */",
+             "#include <math.h>", ""]
+    for name, exprs in _functions(forms).items():
+        temps, reduced = sp.cse([sp.sympify(e).xreplace(mapping) for e in exprs],
+                                symbols=sp.numbered_symbols("s"))
+        scalar = len(exprs) == 1
+        sig = f"double {name}(const double *x)" if scalar else \
+            f"void {name}(const double *x, double *out)"
+        parts += [sig + " {", "    (void)x;"]
+        parts += [f"    const double {s} = {printer.doprint(e)};" for s, e in temps]
+        if scalar:
+            parts.append(f"    return {printer.doprint(reduced[0])};")
+        else:
+            parts += [f"    out[{i}] = {printer.doprint(e)};" for i, e in enumerate(reduced)]
+        parts += ["}", ""]
+    return "\n".join(parts)

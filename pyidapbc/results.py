@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Study
-from .export import closed_forms
+from .export import closed_forms, write_exports
 from .search.problem import DesignProblem, Evaluation
 
 
@@ -31,10 +31,13 @@ def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def design_record(problem: DesignProblem, e: Evaluation) -> dict:
-    """The ``selected`` block of summary.json for one design."""
+def design_record(problem: DesignProblem, e: Evaluation, out: Path | None = None) -> dict:
+    """The ``selected`` block of summary.json for one design (and its LaTeX, Python and C
+    exports in ``out/exports`` if ``out`` is given)."""
     x0 = problem.set_design(e.vector)
     forms = closed_forms(problem.plant, problem.target)
+    if out is not None:
+        write_exports(out / "exports", forms)
     record = forms.as_strings()
     record["n_terms"] = problem.complexity()
     record["objectives"] = {k: _finite(v) for k, v in e.objectives.items()}
@@ -45,9 +48,17 @@ def design_record(problem: DesignProblem, e: Evaluation) -> dict:
 
 
 def write_summary(out: Path, study: Study, problem: DesignProblem, selected: Evaluation,
-                  extra: dict | None = None) -> dict:
-    """Write ``summary.json``; returns its content."""
-    record = design_record(problem, selected)
+                  extra: dict | None = None, analysis: dict | None = None) -> dict:
+    """Write ``summary.json``; returns its content.  ``analysis`` (from
+    :func:`pyidapbc.analysis.analyze`) adds the orbit's monodromy, Floquet multipliers,
+    stability, corrected orbit and period drift to ``selected``, and is kept whole under
+    ``analysis``."""
+    record = design_record(problem, selected, out)
+    if analysis is not None:
+        record.update({k: analysis[k] for k in ("monodromy", "floquet_multipliers", "stability",
+                                                "corrected_orbit")})
+        record["metrics"]["period_drift"] = analysis["metrics"]["period_drift"]
+        extra = (extra or {}) | {"analysis": analysis}
     summary = {
         "task": study.task.kind,
         "study": study.name,

@@ -191,17 +191,17 @@ def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
                                 "improved": r.improved} for k, r in refined.items()},
                 "seconds": time.perf_counter() - t_start,
             }
+            a = None
             if study.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
                 from . import analysis
 
                 t0 = time.perf_counter()
-                extra["analysis"] = analysis.analyze(problem, selected.vector)
-                a = extra["analysis"]
+                a = analysis.analyze(problem, selected.vector)
                 log.info("analysis: multipliers %s (%s); corrected orbit T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],
                          a["stability"], a["corrected_orbit"]["T"],
                          a["corrected_orbit"]["residual"], time.perf_counter() - t0)
-            summary = results.write_summary(out, study, problem, selected, extra)
+            summary = results.write_summary(out, study, problem, selected, extra, a)
     finally:
         signal.signal(signal.SIGINT, previous)
     return summary

@@ -90,6 +90,11 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
     assert pareto and "H_d[q]" in pareto[0] and "n_terms" in pareto[0]
     if base == "orbit":
         assert "x0[Q]" in pareto[0] and 0.0 <= s["x0"]["Q"] <= 1.5
+        M = np.array(sel["monodromy"])
+        assert M.shape == (3, 3) and np.all(np.isfinite(M))
+        assert len(sel["floquet_multipliers"]) == 3 and isinstance(sel["stability"], str)
+        assert {"x0", "T", "residual", "floquet_multipliers"} <= set(sel["corrected_orbit"])
+        assert len(sel["metrics"]["period_drift"]) == 15 and "closure" in sel["metrics"]
 
 
 def test_serial_and_parallel_runs_are_identical(tmp_path):
