@@ -40,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
 class Progress:
     """A progress bar on a terminal, plain log lines otherwise."""
 
-    def __init__(self, phase: str, total: int, done: int = 0) -> None:
+    def __init__(self, phase: str, total: int, done: int = 0, unit: str = "gen") -> None:
         self.phase, self.total, self.done = phase, total, done
         self.start = time.perf_counter()
         self.evals = 0
@@ -48,7 +48,7 @@ class Progress:
         if sys.stderr.isatty():
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=done, desc=phase, unit="gen",
+            self.bar = tqdm(total=total, initial=done, desc=phase, unit=unit,
                             dynamic_ncols=True)
 
     def update(self, row: dict) -> None:
@@ -66,6 +66,16 @@ class Progress:
             per = elapsed / max(1, row["generations_run"])
             log.info("%s %d/%d %s evals/s=%.0f failures=%d eta=%.0fs", self.phase, self.done,
                      self.total, text, rate, row["failures"], left * per)
+
+    def step(self, done: int, label: str) -> None:
+        """Advance a phase counted in items (refinement: designs)."""
+        elapsed = time.perf_counter() - self.start
+        if self.bar is not None:
+            self.bar.set_postfix_str(label)
+            self.bar.update(done - self.bar.n)
+        elif done < self.total:
+            eta = f"{elapsed / done * (self.total - done):.0f}s" if done else "?"
+            log.info("%s %d/%d %s eta=%s", self.phase, done + 1, self.total, label, eta)
 
     def close(self) -> None:
         if self.bar is not None:
@@ -165,7 +175,9 @@ def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
             refined = {}
             if study.refine.enabled:
                 seen: dict[int, str] = {}
-                for name, i in picks.items():
+                bar = Progress("refine", len(picks), unit="design")
+                for k, (name, i) in enumerate(picks.items()):
+                    bar.step(k, name)
                     if i in seen:  # the same design under two names: refine it once
                         refined[name] = refined[seen[i]]
                         continue
@@ -178,6 +190,8 @@ def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
                              r.start.objectives["task"], r.result.objectives["task"],
                              r.start.objectives["matching"], r.result.objectives["matching"],
                              r.iterations, r.evaluations, time.perf_counter() - t0)
+                bar.step(len(picks), "done")
+                bar.close()
             candidates = [r.result for r in refined.values()] or \
                 [front[i] for i in picks.values()] or front[:1]
             eps = study.refine.eps_matching
