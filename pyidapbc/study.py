@@ -216,9 +216,26 @@ def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
                          a["stability"], a["corrected_orbit"]["T"],
                          a["corrected_orbit"]["residual"], time.perf_counter() - t0)
             summary = results.write_summary(out, study, problem, selected, extra, a)
+        _figures_and_report(out)
     finally:
         signal.signal(signal.SIGINT, previous)
     return summary
+
+
+def _figures_and_report(out: Path) -> None:
+    """Figures (PNG and SVG) and report.md; the results are already written, so a plotting
+    problem is a warning, never a lost run."""
+    from .plots import plot_results
+    from .report import write_report
+
+    t0 = time.perf_counter()
+    try:
+        plot_results(out)
+        path = write_report(out, plots=False)
+    except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
+        log.warning("figures/report not written: %s", exc)
+        return
+    log.info("figures in %s, report %s (%.1fs)", out / "figures", path, time.perf_counter() - t0)
 
 
 class _Interrupted(Exception):

@@ -1,0 +1,178 @@
+"""Figures, report and inspector of a results folder (one quick orbit study per session)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DESIGN_FIGURES = ("states_period", "states_15_periods", "control_input", "eta_sq",
+                  "rd_min_eig")
+FRONT_FIGURES = ("loss_history", "pareto_front", "pareto_pairwise")
+
+
+def _headless_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
+    env["PYTHONPATH"] = str(ROOT)
+    return env
+
+
+@pytest.fixture(scope="session")
+def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("plots") / "orbit"
+    proc = subprocess.run([sys.executable, "-m", "pyidapbc.study", "studies/orbit.toml",
+                           "--quick", "--out", str(out), "--workers", "1"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=240, env=_headless_env())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (out / "summary.json").is_file()
+    return out
+
+
+@pytest.fixture(scope="session")
+def inspect_save(results_dir: Path) -> Iterator[subprocess.Popen]:
+    """``inspect --save`` headless (no DISPLAY, no MPLBACKEND), running alongside the other
+    tests; into its own folder, so that it does not race :func:`figures`."""
+    proc = subprocess.Popen([sys.executable, "-m", "pyidapbc.inspect", str(results_dir),
+                             "--design", "knee", "--save", "--out",
+                             str(results_dir / "figures-inspect")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_headless_env())
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
+@pytest.fixture(scope="session")
+def figures(results_dir: Path, inspect_save: subprocess.Popen) -> list[Path]:
+    from pyidapbc.plots import plot_results
+
+    return plot_results(results_dir)
+
+
+def _check_image(path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    assert path.stat().st_size > 2000, path
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100, path
+    assert np.any(img != img[0, 0]), f"{path}: a single colour"  # more than one colour
+
+
+def test_plot_results_headless(results_dir: Path, figures: list[Path]) -> None:
+    figdir = results_dir / "figures"
+    assert all(p.parent == figdir and p.is_file() for p in figures)
+    for stem in FRONT_FIGURES + DESIGN_FIGURES:
+        for ext in ("png", "svg"):
+            assert figdir / f"{stem}.{ext}" in figures, stem
+        _check_image(figdir / f"{stem}.png")
+        svg = (figdir / f"{stem}.svg").read_text(encoding="utf-8")
+        assert svg.lstrip().startswith("<?xml") and len(svg) > 2000
+
+
+def test_inspect_save_headless(results_dir: Path, inspect_save: subprocess.Popen) -> None:
+    stdout, stderr = inspect_save.communicate(timeout=120)
+    assert inspect_save.returncode == 0, stderr
+    out = results_dir / "figures-inspect"
+    paths = [Path(line) for line in stdout.split()]
+    names = {p.name for p in paths}
+    assert {"inspect-knee.png", "inspect-knee.svg", "states_period-knee.png",
+            "pareto_front.png", "loss_history.svg"} <= names
+    for p in paths:
+        assert p.is_file() and p.parent == out
+    _check_image(out / "inspect-knee.png")
+    _check_image(out / "states_period-knee.png")
+
+
+def test_bad_inputs_one_line_exit_2(results_dir: Path, tmp_path: Path,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from pyidapbc.inspect import main
+
+    missing = tmp_path / "missing"
+    proc = subprocess.run([sys.executable, "-m", "pyidapbc.inspect", str(missing), "--save"],
+                          capture_output=True, text=True, timeout=60, env=_headless_env())
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and str(missing) in proc.stderr
+    assert "Traceback" not in proc.stderr
+    n = sum(1 for _ in open(results_dir / "pareto.csv", encoding="utf-8")) - 1
+    cases = [([str(tmp_path), "--save"], str(tmp_path)),  # a folder without summary.json
+             ([str(results_dir), "--design", str(n), "--save"], str(n)),
+             ([str(results_dir), "--design", "-1", "--save"], "-1"),
+             ([str(results_dir), "--design", "elbow", "--save"], "elbow")]
+    for argv, named in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and named in err and "Traceback" not in err, err
+
+
+def test_report(results_dir: Path, figures: list[Path]) -> None:
+    import json
+
+    import sympy as sp
+
+    from pyidapbc.export import round_expr
+    from pyidapbc.report import write_report
+
+    path = write_report(results_dir)
+    assert path == results_dir / "report.md"
+    text = path.read_text(encoding="utf-8")
+    summary = json.loads((results_dir / "summary.json").read_text())
+    local = {n: sp.Symbol(n, real=True) for n in summary["plant"]["states"]}
+    H = round_expr(sp.sympify(summary["selected"]["H_d"], locals=local), 4)
+    assert f"H_d = {sp.latex(H)}" in text
+    for paper in ("0.0009", "1.0812, 0.9990, 0.9188", "0.3835"):
+        assert paper in text, paper
+    assert summary["analysis"]["stability"] in text
+    assert "Corrected orbit" in text
+    assert "positive semidefinite" in text
+    links = re.findall(r"\]\((figures/[^)]+\.(?:png|svg))\)", text)
+    assert "figures/states_period.png" in links and "figures/loss_history.png" in links
+    for link in links:
+        assert (results_dir / link).is_file(), link
+
+
+def test_indefinite_intervals() -> None:
+    from pyidapbc.report import indefinite_intervals
+
+    t = np.linspace(0.0, 1.0, 101)
+    frac, iv = indefinite_intervals(t, np.sin(2 * np.pi * t))  # negative on (0.5, 1)
+    assert frac == pytest.approx(0.5, abs=1e-3)
+    assert len(iv) == 1
+    assert iv[0] == pytest.approx((0.5, 1.0), abs=1e-3)
+    assert indefinite_intervals(t, np.ones_like(t)) == (0.0, [])
+    frac, iv = indefinite_intervals(t, -np.ones_like(t))
+    assert frac == 1.0 and iv == [(0.0, 1.0)]
+
+
+def test_inspector_pick(results_dir: Path) -> None:
+    from pyidapbc.inspect import Inspector
+    from pyidapbc.plots import load_results, new_figure
+
+    results = load_results(results_dir)
+    try:
+        if not results.ok_rows:
+            pytest.skip("no successful design on the front")
+        fig = new_figure((17, 11))
+        fig.canvas.draw_idle = lambda: None  # no rendering needed to check the panels
+        insp = Inspector(fig, results)
+        assert insp.design.label == "selected"
+        scatter = fig.axes[0].collections[0]
+        last = len(results.ok_rows) - 1
+        insp.on_pick(SimpleNamespace(artist=scatter, ind=np.array([last])))
+        assert insp.design.index == int(results.ok_rows[last]["index"])
+        texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+        assert any(t.startswith("H_d = ") for t in texts)
+        assert any(f"design #{insp.design.index}" in t for t in texts)
+        star = next(line for line in fig.axes[0].lines if line.get_gid() == "selected")
+        insp.on_pick(SimpleNamespace(artist=star, ind=None))
+        assert insp.design.index is None
+    finally:
+        results.close()
