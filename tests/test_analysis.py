@@ -265,3 +265,24 @@ def test_analyze_a_seed_design_of_the_orbit_study():
         np.testing.assert_allclose(M, fd, atol=1e-5)
     finally:
         problem.close()
+
+
+def test_stm_from_sympy_and_from_fmu_directional_derivatives_agree():
+    """Phi(T) over the orbit of the orbit study's seed design, integrated with the
+    closed-form Df and with the Jacobian assembled from the FMU's
+    fmi2GetDirectionalDerivative (plus du/dx)."""
+    from pyidapbc.config import load_study
+    from pyidapbc.search.problem import DesignProblem
+
+    problem = DesignProblem(load_study(ROOT / "studies" / "orbit.toml"))
+    x0 = problem.set_design(problem.seed_vectors(2, np.random.default_rng(0))[0])
+    F, Df = lambdify_field(closed_loop_field(problem.plant, problem.target),
+                           problem.plant.symbolic.x)
+    sym = state_transition(F, Df, x0, 1.0, rtol=1e-9, atol=1e-11)
+    fmu = state_transition(F, lambda x: fmu_jacobian(problem.loop, x), x0, 1.0, rtol=1e-9,
+                           atol=1e-11)
+    problem.close()
+    assert sym.status == fmu.status == "ok"
+    M_sym, M_fmu = sym.monodromy, fmu.monodromy
+    assert np.max(np.abs(M_sym - np.eye(3))) > 1e-2  # a non-trivial STM
+    np.testing.assert_allclose(M_fmu, M_sym, rtol=1e-5, atol=1e-6)
