@@ -69,23 +69,3 @@ def matching_residual_gperp(g_perp: ArrayLike, f: ArrayLike, f_d: ArrayLike) -> 
         raise ValueError(f"g_perp must be (n-m, n) or (N, n-m, n), got {np.shape(g_perp)}")
     r = np.einsum("nij,nj->ni", G, f - f_d)
     return np.sum(r**2, axis=1)
-
-
-def matching_residual_eta(g: ArrayLike, f: ArrayLike, f_d: ArrayLike) -> FloatArray:
-    """eta = (I_n - g g^+)(f_d - f), shape (N, n)  [section 3.1], with g^+ the
-    Moore-Penrose (left) pseudo-inverse; ``g`` is ``(n, m)`` or ``(N, n, m)``.
-
-    Under the feedback u = g^+ (f_d - f) [eq. statefeedback] the closed loop is
-    x' = f_d - eta.
-    """
-    f = np.atleast_2d(np.asarray(f, dtype=float))
-    f_d = np.atleast_2d(np.asarray(f_d, dtype=float))
-    G = np.asarray(g, dtype=float)
-    if G.ndim == 1:
-        G = G[:, None]
-    if G.ndim == 2:
-        G = np.broadcast_to(G, (f.shape[0],) + G.shape)
-    if G.ndim != 3 or G.shape[0] != f.shape[0] or G.shape[1] != f.shape[1]:
-        raise ValueError(f"g must be (n, m) or (N, n, m), got {np.shape(g)}")
-    d = f_d - f
-    return d - np.einsum("nij,nj->ni", G, np.einsum("nij,nj->ni", np.linalg.pinv(G), d))
