@@ -353,3 +353,514 @@ ENGINES: dict[str, Callable[..., CosimResult]] = {
     "libcosim": simulate_libcosim,
 }
 """Engine name -> function with the common signature of :func:`simulate_fmpy`."""
+
+
+# =============================================================================================
+# Two FMUs: a plant and a controller
+# =============================================================================================
+# A plant and a (zero-state) controller FMU co-simulated together, in two ways:
+#
+# * wired by hand (``simulate_pair_*``): no engine connections; before every communication
+#   step the plant outputs are read and set as the controller inputs of the same name, and the
+#   controller outputs named like plant inputs are set on the plant.  What an engine lets a
+#   caller do between steps differs:
+#     - ``fmpy-cs``: values set are seen at once, so the loop is Gauss-Seidel: read x_k, set
+#       the controller inputs, read u_k = beta(x_k), set it on the plant, step both.  The plant
+#       holds u_k = beta(x_k) over [t_k, t_k+1) (the zero-order hold of
+#       :func:`pyidapbc.closed_loop.simulate_sampled`).
+#     - ``ecos`` and ``libcosim``: a value set between steps reaches the FMU at the start of
+#       the next step, and outputs are those after the last step, so the hand loop is
+#       necessarily Jacobi: the plant holds u = beta(x_{k-1}) over [t_k, t_k+1) (one step of
+#       delay).  For k = 0 Ecos gives beta(x_0) (the controller is initialized with its inputs
+#       at the plant start values), libcosim the plant's start value of u (libcosim
+#       initializes inside the first step, so nothing can be set in between).
+# * from an SSP archive (``simulate_ssp_*``): the engine reads ``SystemStructure.ssd`` with
+#   its connections and parameter bindings and runs its own master algorithm (all three are
+#   Jacobi: the plant holds beta(x_{k-1}); see each function for the first step).
+#
+# Variables are named ``"<instance>.<variable>"`` (``"plant.q"``, ``"controller.u"``) in
+# ``outputs`` and in the returned :class:`CosimResult`; the instances of the hand-wired pair
+# are ``plant`` and ``controller``, those of an SSP are its components.
+
+PLANT, CONTROLLER = "plant", "controller"
+__all__ += ["PAIR_ENGINES", "SSP_ENGINES", "simulate_pair_ecos", "simulate_pair_fmpy",
+            "simulate_pair_libcosim", "simulate_ssp_ecos", "simulate_ssp_fmpy",
+            "simulate_ssp_libcosim"]
+
+
+@dataclass(frozen=True)
+class _PairPlan:
+    plant: _Plan
+    controller: _Plan
+    measured: list[str]  # plant outputs = controller inputs (same names)
+    actuated: list[str]  # controller outputs = plant inputs
+    outputs: list[tuple[str, str]]  # (instance, variable), in the requested order
+    time: np.ndarray
+    n_steps: int
+    step: float
+
+
+def _split_name(name: str, instances: Sequence[str]) -> tuple[str, str]:
+    inst, sep, var = name.partition(".")
+    if not sep or inst not in instances or not var:
+        raise ValueError(f"output {name!r}: expected '<instance>.<variable>' with an instance "
+                         f"in {list(instances)}")
+    return inst, var
+
+
+def _pair_plan(plant_fmu: str | Path, controller_fmu: str | Path, stop_time: float,
+               step: float, plant_parameters: Mapping[str, float] | None,
+               controller_parameters: Mapping[str, float] | None,
+               outputs: Sequence[str]) -> _PairPlan:
+    from fmpy import read_model_description
+
+    if isinstance(outputs, str):
+        raise TypeError("outputs must be a list of variable names, not a string")
+    pv = {v.name: v for v in read_model_description(str(plant_fmu)).modelVariables}
+    cv = {v.name: v for v in read_model_description(str(controller_fmu)).modelVariables}
+    measured = [n for n, v in cv.items() if v.causality == "input"]
+    missing = [n for n in measured if n not in pv or pv[n].causality != "output"]
+    if missing:
+        raise ValueError(f"controller input {missing[0]!r} is not a plant output")
+    actuated = [n for n, v in cv.items()
+                if v.causality == "output" and n in pv and pv[n].causality == "input"]
+    if not actuated:
+        raise ValueError("no controller output is named like a plant input")
+    split = [_split_name(o, (PLANT, CONTROLLER)) for o in outputs]
+    plant_params = dict(plant_parameters or {})
+    # the controller starts from the plant's start values (its outputs at t = 0 are then
+    # beta(x_0)); explicit controller parameters win
+    ctrl_inputs = {n: plant_params[n] for n in measured if n in plant_params}
+    ctrl_params: dict[str, float] = {}
+    for k, v in (controller_parameters or {}).items():
+        (ctrl_inputs if k in measured else ctrl_params)[k] = v
+    wired = measured + actuated
+    p_out = list(dict.fromkeys(wired + [v for i, v in split if i == PLANT]))
+    c_out = list(dict.fromkeys(wired + [v for i, v in split if i == CONTROLLER]))
+    plant = _plan(plant_fmu, stop_time, step, None, plant_params, p_out)
+    ctrl = _plan(controller_fmu, stop_time, step, ctrl_inputs, ctrl_params, c_out)
+    return _PairPlan(plant, ctrl, measured, actuated, split, plant.time, plant.n_steps,
+                     plant.step)
+
+
+def _pair_result(plan: _PairPlan, data: dict[tuple[str, str], np.ndarray]) -> CosimResult:
+    return CosimResult(time=plan.time.copy(),
+                       values={f"{i}.{v}": np.asarray(data[(i, v)], dtype=float).copy()
+                               for i, v in plan.outputs})
+
+
+def simulate_pair_fmpy(
+    plant_fmu: str | Path,
+    controller_fmu: str | Path,
+    *,
+    stop_time: float,
+    step: float,
+    plant_parameters: dict[str, float] | None = None,
+    controller_parameters: dict[str, float] | None = None,
+    outputs: list[str],
+) -> CosimResult:
+    """Plant + controller wired by hand in fmpy (Gauss-Seidel: u_k = beta(x_k) held over
+    [t_k, t_k+1)); the sample at t_k is taken after the wiring (``controller.u`` = u_k)."""
+    plan = _pair_plan(plant_fmu, controller_fmu, stop_time, step, plant_parameters,
+                      controller_parameters, outputs)
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    slaves: dict[str, Any] = {}
+    dirs: list[str] = []
+    try:
+        for inst, p in ((PLANT, plan.plant), (CONTROLLER, plan.controller)):
+            dirs.append(extract(str(p.fmu)))
+            s = FMU2Slave(guid=p.guid, unzipDirectory=dirs[-1],
+                          modelIdentifier=p.model_identifier, instanceName=inst)
+            s.instantiate()
+            slaves[inst] = s
+            s.setupExperiment(startTime=0.0, stopTime=float(plan.time[-1]))
+            if p.start:
+                s.setReal([p.vr[n] for n in p.start], list(p.start.values()))
+            s.enterInitializationMode()
+            s.exitInitializationMode()
+        plant, ctrl = slaves[PLANT], slaves[CONTROLLER]
+        pvr, cvr = plan.plant.vr, plan.controller.vr
+        m_p, m_c = [pvr[n] for n in plan.measured], [cvr[n] for n in plan.measured]
+        a_p, a_c = [pvr[n] for n in plan.actuated], [cvr[n] for n in plan.actuated]
+        rec = {PLANT: (plant, [pvr[v] for i, v in plan.outputs if i == PLANT]),
+               CONTROLLER: (ctrl, [cvr[v] for i, v in plan.outputs if i == CONTROLLER])}
+        data = {inst: np.empty((plan.n_steps + 1, len(vrs))) for inst, (_, vrs) in rec.items()}
+        for k in range(plan.n_steps + 1):
+            ctrl.setReal(m_c, plant.getReal(m_p))
+            plant.setReal(a_p, ctrl.getReal(a_c))
+            for inst, (s, vrs) in rec.items():
+                if vrs:
+                    data[inst][k] = s.getReal(vrs)
+            if k < plan.n_steps:
+                for s in (plant, ctrl):
+                    s.doStep(float(plan.time[k]), plan.step)
+        for s in slaves.values():
+            s.terminate()
+    finally:
+        for s in slaves.values():
+            s.freeInstance()
+            s.freeLibrary()
+        for d in dirs:
+            shutil.rmtree(d, ignore_errors=True)
+    return _pair_result(plan, _columns(plan.outputs, data))
+
+
+def _columns(outputs: list[tuple[str, str]],
+             data: dict[str, np.ndarray]) -> dict[tuple[str, str], np.ndarray]:
+    """Split per-instance sample arrays (columns in the order of ``outputs``) by variable."""
+    out, col = {}, {PLANT: 0, CONTROLLER: 0}
+    for inst, var in outputs:
+        out[(inst, var)] = data[inst][:, col[inst]]
+        col[inst] += 1
+    return out
+
+
+def _ecos() -> Any:
+    try:
+        import ecospy
+    except (ImportError, OSError) as exc:
+        raise RuntimeError(
+            f"ecos engine unavailable ({exc}): install pyidapbc[test] (ecospy) and the "
+            "Debian package libtbb12"
+        ) from exc
+    ecospy.EcosLib.set_log_level("warn")
+    return ecospy
+
+
+def simulate_pair_ecos(
+    plant_fmu: str | Path,
+    controller_fmu: str | Path,
+    *,
+    stop_time: float,
+    step: float,
+    plant_parameters: dict[str, float] | None = None,
+    controller_parameters: dict[str, float] | None = None,
+    outputs: list[str],
+) -> CosimResult:
+    """Plant + controller wired by hand in Ecos (Jacobi, see above): before each step the
+    last plant outputs go to the controller, the last controller outputs to the plant."""
+    plan = _pair_plan(plant_fmu, controller_fmu, stop_time, step, plant_parameters,
+                      controller_parameters, outputs)
+    ecospy = _ecos()
+    data = {o: np.empty(plan.n_steps + 1) for o in plan.outputs}
+    with ecospy.EcosSimulationStructure() as structure:
+        structure.add_model(PLANT, str(plan.plant.fmu))
+        structure.add_model(CONTROLLER, str(plan.controller.fmu))
+        start = {f"{i}::{n}": float(v) for i, p in ((PLANT, plan.plant),
+                                                    (CONTROLLER, plan.controller))
+                 for n, v in p.start.items()}
+        if start and not structure.add_parameter_set("start", start):
+            raise RuntimeError(f"ecos: could not add parameter set: "
+                               f"{ecospy.EcosLib.get_last_error()}")
+        with ecospy.EcosSimulation(structure=structure, step_size=plan.step) as sim:
+            if not sim.init(0.0, "start" if start else None):
+                raise RuntimeError(f"ecos: initialization failed: "
+                                   f"{ecospy.EcosLib.get_last_error()}")
+            for k in range(plan.n_steps + 1):
+                for i, v in plan.outputs:
+                    data[(i, v)][k] = sim.get_real(f"{i}::{v}")
+                if k == plan.n_steps:
+                    break
+                x = [sim.get_real(f"{PLANT}::{n}") for n in plan.measured]
+                u = [sim.get_real(f"{CONTROLLER}::{n}") for n in plan.actuated]
+                for n, value in zip(plan.measured, x, strict=True):
+                    sim.set_real(f"{CONTROLLER}::{n}", value)
+                for n, value in zip(plan.actuated, u, strict=True):
+                    sim.set_real(f"{PLANT}::{n}", value)
+                _check_clock("ecos", plan.plant, k + 1, sim.step(1))
+            sim.terminate()
+    return _pair_result(plan, data)
+
+
+def _libcosim() -> dict[str, Any]:
+    try:
+        from libcosimpy._internal import get_last_error_message
+        from libcosimpy.CosimEnums import CosimVariableType
+        from libcosimpy.CosimExecution import CosimExecution
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        from libcosimpy.CosimManipulator import CosimManipulator
+        from libcosimpy.CosimObserver import CosimObserver
+        from libcosimpy.CosimSlave import CosimLocalSlave
+    except (ImportError, OSError) as exc:
+        raise RuntimeError(
+            f"libcosim engine unavailable ({exc}): install pyidapbc[test] (libcosimpy)"
+        ) from exc
+    log_output_level(CosimLogLevel.WARNING)
+    return {"error": get_last_error_message, "REAL": CosimVariableType.REAL,
+            "Execution": CosimExecution, "Manipulator": CosimManipulator,
+            "Observer": CosimObserver, "LocalSlave": CosimLocalSlave}
+
+
+def _step_ns(step: float) -> int:
+    step_ns = round(step * 1e9)
+    if step_ns < 1 or abs(step_ns * 1e-9 - step) > _TIME_RTOL * step:
+        raise ValueError(f"libcosim counts time in whole nanoseconds; step={step!r} is not")
+    return step_ns
+
+
+def _libcosim_record(lc: dict, execution: Any, observer: Any, series: list[tuple[int, int]],
+                     n_steps: int, step_ns: int, time: np.ndarray) -> list[np.ndarray]:
+    """Check the clock and read ``(slave index, vr)`` series of steps ``0..n_steps``."""
+    t_end = execution.status().current_time * 1e-9
+    if abs(t_end - time[-1]) > _TIME_RTOL * max(time[-1], 1e-300):
+        raise RuntimeError(f"libcosim: engine time {t_end!r}, expected {time[-1]!r}")
+    out = []
+    for index, vr in series:
+        times, steps, values = _libcosim_series(observer, index, vr, n_steps)
+        if steps != list(range(n_steps + 1)) or times != [k * step_ns for k in
+                                                          range(n_steps + 1)]:
+            raise RuntimeError(f"libcosim: incomplete time series (slave {index}, vr {vr})")
+        out.append(np.array(values, dtype=float))
+    return out
+
+
+def simulate_pair_libcosim(
+    plant_fmu: str | Path,
+    controller_fmu: str | Path,
+    *,
+    stop_time: float,
+    step: float,
+    plant_parameters: dict[str, float] | None = None,
+    controller_parameters: dict[str, float] | None = None,
+    outputs: list[str],
+) -> CosimResult:
+    """Plant + controller wired by hand in libcosim (Jacobi, see above): an override
+    manipulator sets, before each step, the values read by a last-value observer."""
+    plan = _pair_plan(plant_fmu, controller_fmu, stop_time, step, plant_parameters,
+                      controller_parameters, outputs)
+    step_ns = _step_ns(plan.step)
+    lc = _libcosim()
+    execution = lc["Execution"].from_step_size(step_ns)
+    index = {}
+    for inst, p in ((PLANT, plan.plant), (CONTROLLER, plan.controller)):
+        index[inst] = execution.add_local_slave(lc["LocalSlave"](fmu_path=str(p.fmu),
+                                                                 instance_name=inst))
+        if index[inst] < 0:
+            raise RuntimeError(f"libcosim: could not load {p.fmu}: {lc['error']()}")
+        for name, value in p.start.items():
+            if not execution.real_initial_value(index[inst], p.vr[name], value):
+                raise RuntimeError(f"libcosim: could not set {name!r}: {lc['error']()}")
+    manipulator = lc["Manipulator"].create_override()
+    last = lc["Observer"].create_last_value()
+    series = lc["Observer"].create_time_series()
+    for ok in (execution.add_manipulator(manipulator), execution.add_observer(last),
+               execution.add_observer(series)):
+        if not ok:
+            raise RuntimeError(f"libcosim: setup failed: {lc['error']()}")
+    vr = {PLANT: plan.plant.vr, CONTROLLER: plan.controller.vr}
+    wanted = [(index[i], vr[i][v]) for i, v in plan.outputs]
+    for idx, ref in wanted:
+        if not series.start_time_series(idx, ref, lc["REAL"]):
+            raise RuntimeError(f"libcosim: cannot observe: {lc['error']()}")
+    m_p = [vr[PLANT][n] for n in plan.measured]
+    m_c = [vr[CONTROLLER][n] for n in plan.measured]
+    a_p = [vr[PLANT][n] for n in plan.actuated]
+    a_c = [vr[CONTROLLER][n] for n in plan.actuated]
+    for k in range(plan.n_steps):
+        if k > 0:  # step 0 initializes inside execution.step: nothing to read before it
+            x = list(last.last_real_values(index[PLANT], m_p))
+            u = list(last.last_real_values(index[CONTROLLER], a_c))
+            manipulator.slave_real_values(index[CONTROLLER], m_c, x)
+            manipulator.slave_real_values(index[PLANT], a_p, u)
+        if not execution.step(1):
+            raise RuntimeError(f"libcosim: stepping failed: {lc['error']()}")
+    columns = _libcosim_record(lc, execution, series, wanted, plan.n_steps, step_ns, plan.time)
+    return _pair_result(plan, dict(zip(plan.outputs, columns, strict=True)))
+
+
+PAIR_ENGINES: dict[str, Callable[..., CosimResult]] = {
+    "fmpy-cs": simulate_pair_fmpy,
+    "ecos": simulate_pair_ecos,
+    "libcosim": simulate_pair_libcosim,
+}
+"""Engine name -> hand-wired plant + controller co-simulation (signature of
+:func:`simulate_pair_fmpy`)."""
+
+
+# -- SSP ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _SspPlan:
+    ssp: Path
+    components: dict[str, str]  # name -> source inside the archive
+    start: dict[str, dict[str, float]]  # component -> parameter bindings (inline values)
+    set_names: list[str]  # names of the inline parameter sets, in document order
+    outputs: list[tuple[str, str]]
+    vr: dict[tuple[str, str], int]  # outputs and bound variables
+    causality: dict[tuple[str, str], str]
+    time: np.ndarray
+    n_steps: int
+    step: float
+
+
+def _ssp_plan(ssp: str | Path, stop_time: float, step: float,
+              outputs: Sequence[str]) -> _SspPlan:
+    """Read the components, inline parameter bindings and value references of an SSP."""
+    import tempfile
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    from fmpy import read_model_description
+
+    path = Path(ssp)
+    if not path.is_file():
+        raise FileNotFoundError(f"SSP not found: {path}")
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+    with zipfile.ZipFile(path) as zf:
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+        components: dict[str, str] = {}
+        start: dict[str, dict[str, float]] = {}
+        set_names: list[str] = []
+        pset_path = ("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
+                     "ssv:ParameterSet")
+        for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", ns):
+            name = comp.attrib["name"]
+            components[name] = comp.attrib["source"]
+            start[name] = {}
+            for pset in comp.iterfind(pset_path, ns):
+                set_names.append(pset.attrib.get("name", ""))
+                for p in pset.iterfind("ssv:Parameters/ssv:Parameter", ns):
+                    real = p.find("ssv:Real", ns)
+                    if real is not None:
+                        start[name][p.attrib["name"]] = float(real.attrib["value"])
+        split = [_split_name(o, list(components)) for o in outputs]
+        vr, causality = {}, {}
+        with tempfile.TemporaryDirectory(prefix="pyidapbc-ssp-") as tmp:
+            for name, source in components.items():
+                fmu = Path(tmp) / f"{name}.fmu"
+                fmu.write_bytes(zf.read(source))
+                variables = {v.name: v for v in read_model_description(str(fmu)).modelVariables}
+                wanted = [var for inst, var in split if inst == name] + list(start[name])
+                for var in wanted:
+                    if var not in variables:
+                        raise ValueError(f"{path.name}: component {name} has no variable "
+                                         f"{var!r}")
+                    vr[(name, var)] = variables[var].valueReference
+                    causality[(name, var)] = variables[var].causality
+    # the time grid, checked like a single FMU's
+    step, stop_time = float(step), float(stop_time)
+    n_steps = round(stop_time / step)
+    if step <= 0 or n_steps < 1 or abs(n_steps * step - stop_time) > _TIME_RTOL * stop_time:
+        raise ValueError(f"stop_time={stop_time!r} is not a whole number of steps of {step!r}")
+    return _SspPlan(path.resolve(), components, start, list(dict.fromkeys(set_names)), split,
+                    vr, causality, np.arange(n_steps + 1) * step, n_steps, step)
+
+
+def _ssp_result(plan: _SspPlan, columns: list[np.ndarray]) -> CosimResult:
+    return CosimResult(time=plan.time.copy(),
+                       values={f"{i}.{v}": c for (i, v), c in zip(plan.outputs, columns,
+                                                                  strict=True)})
+
+
+def simulate_ssp_fmpy(ssp: str | Path, *, stop_time: float, step: float,
+                      outputs: list[str]) -> CosimResult:
+    """Run an SSP with fmpy's own master, ``fmpy.ssp.simulation.simulate_ssp`` (fmpy 0.3).
+
+    Its quirks, handled or reported here: it ignores the SSD's parameter bindings (they are
+    passed as its ``parameter_set``, prefixed with the component name); every connector starts
+    at 0, so the first step runs the plant with u = 0 and the controller on zero inputs
+    (u = beta(0) over the second step), Jacobi afterwards; it records connectors only, after
+    each step, labelled with the step's start time (shifted here to the end time); it has no
+    sample at t = 0: ``values[0]`` is the bound start value, or NaN for a variable without one.
+    """
+    plan = _ssp_plan(ssp, stop_time, step, outputs)
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import Parameter, ParameterSet
+
+    params = [Parameter(name=f"{c}.{n}", type="Real", value=repr(v))
+              for c, values in plan.start.items() for n, v in values.items()]
+    # stop half a step early: fmpy accumulates time in floating point (``while t < stop``)
+    rows = simulate_ssp(str(plan.ssp), start_time=0.0,
+                        stop_time=float(plan.time[-1]) - 0.5 * plan.step, step_size=plan.step,
+                        parameter_set=ParameterSet(parameters=params))
+    if len(rows) != plan.n_steps or np.max(np.abs(rows["time"] - plan.time[:-1])) > \
+            1e-6 * plan.step:
+        raise RuntimeError(f"fmpy-ssp: {len(rows)} steps at unexpected times")
+    columns = []
+    for inst, var in plan.outputs:
+        key = f"{inst}.{var}"
+        if key not in rows.dtype.names:
+            raise ValueError(f"fmpy-ssp records connectors only: {key!r} is not a connector")
+        first = plan.start.get(inst, {}).get(var, math.nan)
+        columns.append(np.concatenate([[first], np.asarray(rows[key], dtype=float)]))
+    return _ssp_result(plan, columns)
+
+
+def simulate_ssp_ecos(ssp: str | Path, *, stop_time: float, step: float,
+                      outputs: list[str], parameter_set: str | None = None) -> CosimResult:
+    """Run an SSP with Ecos (``EcosSimulation(ssp_path=...)``): Ecos makes the SSD's
+    connections and applies the parameter bindings whose ParameterSet is named in ``init``:
+    ``parameter_set``, by default the name shared by all inline sets of the SSD (Ecos applies
+    none without a name).  Variables are read as ``"<component>::<name>"``."""
+    plan = _ssp_plan(ssp, stop_time, step, outputs)
+    if parameter_set is None and len(plan.set_names) == 1:
+        parameter_set = plan.set_names[0]
+    ecospy = _ecos()
+    data = np.empty((plan.n_steps + 1, len(plan.outputs)))
+    idents = [f"{i}::{v}" for i, v in plan.outputs]
+    with ecospy.EcosSimulation(step_size=plan.step, ssp_path=str(plan.ssp)) as sim:
+        if not sim.init(0.0, parameter_set):
+            raise RuntimeError(f"ecos: initialization failed: {ecospy.EcosLib.get_last_error()}")
+        data[0] = [sim.get_real(i) for i in idents]
+        for k in range(1, plan.n_steps + 1):
+            t = sim.step(1)
+            if abs(t - plan.time[k]) > _TIME_RTOL * max(plan.time[k], plan.step):
+                raise RuntimeError(f"ecos: engine time {t!r} at step {k}")
+            data[k] = [sim.get_real(i) for i in idents]
+        sim.terminate()
+    return _ssp_result(plan, [data[:, j].copy() for j in range(len(idents))])
+
+
+def simulate_ssp_libcosim(ssp: str | Path, *, stop_time: float, step: float,
+                          outputs: list[str]) -> CosimResult:
+    """Run an SSP with libcosim (``CosimExecution.from_ssp_file`` with a fixed step): libcosim
+    makes the SSD's connections and applies its parameter bindings, the components are its
+    slaves.  libcosim's SSP loader (libcosimpy 0.0.6) binds parameters and inputs only: it
+    skips, with a warning "Non-input causality", start values of other variables such as the
+    plant's states (outputs with ``initial="exact"``); those are set here as initial values
+    (the libcosim ``cosim`` command line tool would start from the FMU's defaults)."""
+    plan = _ssp_plan(ssp, stop_time, step, outputs)
+    step_ns = _step_ns(plan.step)
+    lc = _libcosim()
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+
+    log_output_level(CosimLogLevel.ERROR)  # the skipped start values are set below
+    try:
+        execution = lc["Execution"].from_ssp_file(str(plan.ssp), step_ns)
+    except AssertionError as exc:
+        raise RuntimeError(f"libcosim: cannot load {plan.ssp}: {lc['error']()}") from exc
+    finally:
+        log_output_level(CosimLogLevel.WARNING)
+    for comp, values in plan.start.items():
+        idx = execution.slave_index_from_instance_name(comp)
+        for name, value in values.items():
+            if plan.causality[(comp, name)] in ("parameter", "input"):
+                continue
+            if idx is None or not execution.real_initial_value(idx, plan.vr[(comp, name)],
+                                                               value):
+                raise RuntimeError(f"libcosim: could not set {comp}.{name}: {lc['error']()}")
+    series = lc["Observer"].create_time_series()
+    if not execution.add_observer(series):
+        raise RuntimeError(f"libcosim: could not add observer: {lc['error']()}")
+    wanted = []
+    for inst, var in plan.outputs:
+        idx = execution.slave_index_from_instance_name(inst)
+        if idx is None:
+            raise RuntimeError(f"libcosim: no slave {inst!r} in {plan.ssp.name}")
+        wanted.append((idx, plan.vr[(inst, var)]))
+        if not series.start_time_series(idx, plan.vr[(inst, var)], lc["REAL"]):
+            raise RuntimeError(f"libcosim: cannot observe {inst}.{var}: {lc['error']()}")
+    if not execution.step(plan.n_steps):
+        raise RuntimeError(f"libcosim: stepping failed: {lc['error']()}")
+    return _ssp_result(plan, _libcosim_record(lc, execution, series, wanted, plan.n_steps,
+                                              step_ns, plan.time))
+
+
+SSP_ENGINES: dict[str, Callable[..., CosimResult]] = {
+    "fmpy-ssp": simulate_ssp_fmpy,
+    "ecos": simulate_ssp_ecos,
+    "libcosim": simulate_ssp_libcosim,
+}
+"""Engine name -> SSP co-simulation (signature of :func:`simulate_ssp_fmpy`)."""

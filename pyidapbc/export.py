@@ -134,3 +134,11 @@ def to_c(forms: ClosedForms) -> str:
             parts += [f"    out[{i}] = {printer.doprint(e)};" for i, e in enumerate(reduced)]
         parts += ["}", ""]
     return "\n".join(parts)
+
+
+if __name__ == "__main__":  # python -m pyidapbc.export RESULTS_DIR: controller FMU and SSP
+    import sys
+
+    from .export_fmu import main
+
+    sys.exit(main())

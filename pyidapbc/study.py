@@ -236,6 +236,14 @@ def _figures_and_report(out: Path) -> None:
         log.warning("figures/report not written: %s", exc)
         return
     log.info("figures in %s, report %s (%.1fs)", out / "figures", path, time.perf_counter() - t0)
+    try:
+        from .controller import build_controller
+
+        fmu = build_controller(out)
+    except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
+        log.warning("controller FMU/SSP not written: %s", exc)
+        return
+    log.info("controller FMU %s and SSP in %s", fmu, fmu.parent)
 
 
 class _Interrupted(Exception):

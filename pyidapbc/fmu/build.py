@@ -84,6 +84,7 @@ def package(generated: GeneratedFMU, out_dir: Path) -> BuildResult:
         os.close(fd)
         try:
             _write_zip(payload, Path(partial))
+            os.chmod(partial, 0o644)  # mkstemp creates 0600
             os.replace(partial, target)
         finally:
             if os.path.exists(partial):
