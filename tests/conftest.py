@@ -101,3 +101,20 @@ def exact_regulation_design(parameters: dict[str, float], q_star: float = 0.3,
     R_d = sp.diag(0, b, r)
     library = PolynomialLibrary(["q", "p", "Q"], degree=3)
     return TargetSystem.from_sympy(library, sp.expand(H_d), J_d, R_d, symbols=[q, p, Q]), Q_star
+
+
+@pytest.fixture(scope="session")
+def quick_orbit_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One ``--quick`` orbit study per test session (results folder), run headless."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MPLBACKEND")}
+    out = tmp_path_factory.mktemp("quick") / "orbit"
+    proc = subprocess.run([sys.executable, "-m", "pyidapbc.study", "studies/orbit.toml",
+                           "--quick", "--out", str(out), "--workers", "1"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (out / "summary.json").is_file()
+    return out

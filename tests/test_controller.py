@@ -39,13 +39,8 @@ C_GAUSS_SEIDEL, C_JACOBI, C_FMPY_SSP = 0.2, 0.6, 1.0
 
 
 @pytest.fixture(scope="session")
-def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("controller") / "orbit"
-    proc = subprocess.run([sys.executable, "-m", "pyidapbc.study", "studies/orbit.toml",
-                           "--quick", "--out", str(out), "--workers", "1"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return out
+def results_dir(quick_orbit_results: Path) -> Path:
+    return quick_orbit_results
 
 
 @pytest.fixture(scope="session")

@@ -27,14 +27,8 @@ def _headless_env() -> dict[str, str]:
 
 
 @pytest.fixture(scope="session")
-def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("plots") / "orbit"
-    proc = subprocess.run([sys.executable, "-m", "pyidapbc.study", "studies/orbit.toml",
-                           "--quick", "--out", str(out), "--workers", "1"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=240, env=_headless_env())
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert (out / "summary.json").is_file()
-    return out
+def results_dir(quick_orbit_results: Path) -> Path:
+    return quick_orbit_results
 
 
 @pytest.fixture(scope="session")
