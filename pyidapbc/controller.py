@@ -22,9 +22,7 @@ under ``resources/``) and ``export/controller.json`` (the design, ``x0`` and the
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import re
 import xml.etree.ElementTree as ET
 import zipfile
@@ -37,6 +35,8 @@ import sympy as sp
 from .errors import UserError
 from .fmu.build import build_model
 from .fmu.frontend import Experiment, SymbolicModel, Variable
+from .results import Design as Design  # re-exported: the design of a results folder
+from .results import load_design
 
 CONTROLLER_NAME = "IDAPBCController"
 PARAMETER_SET = "initial"  # one name for all bindings: Ecos applies the sets named in init
@@ -176,117 +176,6 @@ def controller_model(problem, name: str = CONTROLLER_NAME,  # noqa: ANN001 - Des
         outputs=outputs, locals=[], derivatives={},
         output_exprs={v.name: outputs_expr[v.name] for v in outputs},
         local_exprs={}, parameter_exprs={}, experiment=experiment)
-
-
-# -- designs of a results folder ---------------------------------------------------------------
-@dataclass
-class Design:
-    """A design loaded into ``problem`` (``problem.target`` holds its coefficients)."""
-
-    problem: object  # DesignProblem
-    x0: np.ndarray
-    label: str
-    results_dir: Path
-
-
-def load_design(results_dir: str | Path, design: str | int = "selected") -> Design:
-    """Rebuild the study of a results folder and load one of its designs.
-
-    ``"selected"``: the design of ``summary.json`` (coefficients recovered from its closed
-    forms, which carry 15 significant digits); ``"knee"``: the knee of ``pareto.csv``
-    (normalized (task, log10 matching) closest to the ideal point, as the study picks it);
-    an integer: the ``index`` column of ``pareto.csv``.
-    """
-    from .config import Study
-    from .search.problem import DesignProblem
-
-    d = Path(results_dir)
-    study_json = d / "study.json"
-    if not study_json.is_file():
-        raise UserError(f"{d}: not a results folder (no study.json)")
-    try:
-        data = json.loads(study_json.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UserError(f"{study_json}: cannot read ({exc})") from None
-    study = Study.from_dict(data, d / "study.toml")
-    problem = DesignProblem(study)
-    try:
-        if design == "selected":
-            x0, label = _selected(problem, d), "selected"
-        else:
-            row = _pareto_row(d, design)
-            x0, label = _from_row(problem, row), f"pareto[{row['index']}]"
-    except BaseException:
-        problem.close()
-        raise
-    return Design(problem, x0, label, d)
-
-
-def _selected(problem, d: Path) -> np.ndarray:  # noqa: ANN001
-    from .target import TargetSystem
-
-    path = d / "summary.json"
-    if not path.is_file():
-        raise UserError(f"{d}: no summary.json (the study has not finished): use --design "
-                        "INDEX or knee")
-    summary = json.loads(path.read_text(encoding="utf-8"))
-    sel = summary["selected"]
-    if problem.target.structure.psd:
-        raise UserError(f"{path}: the selected design has R_d = L_d L_d' (psd): its factor "
-                        "cannot be recovered from the closed forms; use --design INDEX or knee")
-    syms = list(problem.plant.symbolic.x)
-    loc = {s.name: s for s in syms}
-
-    def parse(e: str) -> sp.Expr:
-        return sp.sympify(e, locals=loc)
-
-    fitted = TargetSystem.from_sympy(problem.library, parse(sel["H_d"]),
-                                     [[parse(e) for e in r] for r in sel["J_d"]],
-                                     [[parse(e) for e in r] for r in sel["R_d"]], syms,
-                                     problem.target.structure)
-    x0 = np.array([float(summary["x0"][n]) for n in problem.state_names])
-    learned = x0[[problem.state_names.index(k) for k in problem.genome.learn]]
-    problem.set_design(problem.genome.encode(fitted.theta, fitted.masks, learned))
-    problem.target.theta, problem.target.masks = fitted.theta, fitted.masks  # unclipped
-    return x0
-
-
-def _pareto_row(d: Path, design: str | int) -> dict:
-    path = d / "pareto.csv"
-    if not path.is_file():
-        raise UserError(f"{d}: no pareto.csv")
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    ok = [r for r in rows if r["status"] == "ok"]
-    if design == "knee":
-        if not ok:
-            raise UserError(f"{path}: no successful design")
-        F = np.array([[float(r["task"]), math.log10(max(float(r["matching"]), 1e-30))]
-                      for r in ok])
-        span = np.ptp(F, axis=0)
-        span[span == 0] = 1.0
-        return ok[int(np.argmin(np.linalg.norm((F - F.min(axis=0)) / span, axis=1)))]
-    try:
-        index = int(design)
-    except (TypeError, ValueError):
-        raise UserError(f"--design {design!r}: expected selected, knee or a pareto.csv "
-                        "index") from None
-    for r in rows:
-        if int(r["index"]) == index:
-            if r["status"] != "ok":
-                raise UserError(f"{path}: design {index} failed ({r['status']})")
-            return r
-    raise UserError(f"{path}: no design with index {index} (0..{len(rows) - 1})")
-
-
-def _from_row(problem, row: dict) -> np.ndarray:  # noqa: ANN001
-    names = problem.target.param_names
-    theta = np.array([float(row[n]) for n in names])
-    masks = theta != 0.0
-    learned = np.array([float(row[f"x0[{k}]"]) for k in problem.genome.learn])
-    x0 = problem.set_design(problem.genome.encode(theta, masks, learned))
-    problem.target.theta, problem.target.masks = theta, masks
-    return x0
 
 
 # -- SSP -----------------------------------------------------------------------------------

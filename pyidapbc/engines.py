@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,33 @@ class _Plan:
     model_identifier: str
 
 
+def _grid(stop_time: float, step: float) -> tuple[float, int, np.ndarray]:
+    """The sampling grid: ``(step, n, t_k = k * step for k = 0..n)``, ``n * step == stop_time``."""
+    step, stop_time = float(step), float(stop_time)
+    n_steps = round(stop_time / step)
+    if step <= 0 or n_steps < 1 or abs(n_steps * step - stop_time) > _TIME_RTOL * stop_time:
+        raise ValueError(f"stop_time={stop_time!r} is not a whole number of steps of {step!r}")
+    return step, n_steps, np.arange(n_steps + 1) * step
+
+
+def _sample(n_steps: int, width: int, read: Callable[[], Sequence[float]],
+            advance: Callable[[int], object]) -> np.ndarray:
+    """Sample ``read()`` at ``t_0``, then after each ``advance(k)`` (step k -> k + 1)."""
+    data = np.empty((n_steps + 1, width))
+    data[0] = read()
+    for k in range(n_steps):
+        advance(k)
+        data[k + 1] = read()
+    return data
+
+
+def _variables(fmu: str | Path) -> dict[str, Any]:
+    """Variable name -> fmpy model variable of an FMU's model description."""
+    from fmpy import read_model_description
+
+    return {v.name: v for v in read_model_description(str(fmu)).modelVariables}
+
+
 def _plan(
     fmu: str | Path,
     stop_time: float,
@@ -93,9 +121,7 @@ def _plan(
         raise ValueError(f"step must be a positive number, got {step!r}")
     if not (math.isfinite(stop_time) and stop_time > 0.0):
         raise ValueError(f"stop_time must be a positive number, got {stop_time!r}")
-    n_steps = round(stop_time / step)
-    if n_steps < 1 or abs(n_steps * step - stop_time) > _TIME_RTOL * stop_time:
-        raise ValueError(f"stop_time={stop_time!r} is not a whole number of steps of {step!r}")
+    step, n_steps, time = _grid(stop_time, step)
 
     path = Path(fmu)
     if not path.is_file():
@@ -147,7 +173,7 @@ def _plan(
         fmu=path.resolve(),
         step=step,
         n_steps=n_steps,
-        time=np.arange(n_steps + 1) * step,
+        time=time,
         start=start,
         outputs=list(dict.fromkeys(outputs)),
         vr=vr,
@@ -170,6 +196,148 @@ def _check_clock(engine: str, plan: _Plan, k: int, engine_time: float) -> None:
         )
 
 
+@contextmanager
+def _fmpy_slave(p: _Plan, instance: str) -> Iterator[Any]:
+    """An fmpy ``FMU2Slave`` of ``p``, initialized with ``p.start``; terminated after a
+    successful run, always freed (and its unzipped FMU removed)."""
+    try:
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Slave
+    except ImportError as exc:
+        raise RuntimeError("fmpy-cs engine needs fmpy: install pyidapbc") from exc
+
+    unzip_dir = extract(str(p.fmu))
+    try:
+        slave = FMU2Slave(guid=p.guid, unzipDirectory=unzip_dir,
+                          modelIdentifier=p.model_identifier, instanceName=instance)
+        try:
+            slave.instantiate()
+            try:
+                slave.setupExperiment(startTime=0.0, stopTime=float(p.time[-1]))
+                if p.start:
+                    slave.setReal([p.vr[n] for n in p.start], list(p.start.values()))
+                slave.enterInitializationMode()
+                slave.exitInitializationMode()
+                yield slave
+                slave.terminate()
+            finally:
+                slave.freeInstance()
+        finally:
+            slave.freeLibrary()
+    finally:
+        shutil.rmtree(unzip_dir, ignore_errors=True)
+
+
+def _ecos() -> Any:
+    try:
+        import ecospy
+    except (ImportError, OSError) as exc:  # OSError: native library or libtbb.so.12 missing
+        raise RuntimeError(
+            f"ecos engine unavailable ({exc}): install pyidapbc[test] (ecospy) and the "
+            "Debian package libtbb12"
+        ) from exc
+    ecospy.EcosLib.set_log_level("warn")
+    return ecospy
+
+
+@contextmanager
+def _ecos_sim(step: float, models: Sequence[tuple[str, Path]] = (),
+              start: Mapping[str, float] | None = None, *, ssp: Path | None = None,
+              parameter_set: str | None = None) -> Iterator[Any]:
+    """An initialized ``EcosSimulation`` of ``models`` (instance, FMU) with the start values
+    ``start`` (``"<instance>::<variable>"``) as the parameter set ``"start"``, or of the SSP
+    ``ssp`` with its ``parameter_set``; terminated after a successful run."""
+    ecospy = _ecos()
+    error = ecospy.EcosLib.get_last_error
+    with ExitStack() as stack:
+        if ssp is not None:
+            sim = stack.enter_context(ecospy.EcosSimulation(step_size=step, ssp_path=str(ssp)))
+        else:
+            structure = stack.enter_context(ecospy.EcosSimulationStructure())
+            for instance, fmu in models:
+                structure.add_model(instance, str(fmu))
+            if start:
+                parameter_set = "start"
+                # Floats only: ecospy maps Python ints to Integer variables.
+                values = {name: float(value) for name, value in start.items()}
+                if not structure.add_parameter_set(parameter_set, values):
+                    raise RuntimeError(f"ecos: could not add parameter set: {error()}")
+            sim = stack.enter_context(ecospy.EcosSimulation(structure=structure, step_size=step))
+        if not sim.init(0.0, parameter_set):
+            raise RuntimeError(f"ecos: initialization failed: {error()}")
+        yield sim
+        sim.terminate()
+
+
+def _libcosim() -> dict[str, Any]:
+    try:
+        from libcosimpy._internal import get_last_error_message
+        from libcosimpy.CosimEnums import CosimVariableType
+        from libcosimpy.CosimExecution import CosimExecution
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        from libcosimpy.CosimManipulator import CosimManipulator
+        from libcosimpy.CosimObserver import CosimObserver
+        from libcosimpy.CosimSlave import CosimLocalSlave
+    except (ImportError, OSError) as exc:
+        raise RuntimeError(
+            f"libcosim engine unavailable ({exc}): install pyidapbc[test] (libcosimpy)"
+        ) from exc
+    log_output_level(CosimLogLevel.WARNING)
+    return {"error": get_last_error_message, "REAL": CosimVariableType.REAL,
+            "Execution": CosimExecution, "Manipulator": CosimManipulator,
+            "Observer": CosimObserver, "LocalSlave": CosimLocalSlave}
+
+
+def _step_ns(step: float) -> int:
+    step_ns = round(step * 1e9)
+    if step_ns < 1 or abs(step_ns * 1e-9 - step) > _TIME_RTOL * step:
+        raise ValueError(f"libcosim counts time in whole nanoseconds; step={step!r} is not")
+    return step_ns
+
+
+def _libcosim_add(lc: dict, execution: Any, instance: str, p: _Plan) -> int:
+    """Load ``p.fmu`` as the local slave ``instance`` and set ``p.start`` as initial values."""
+    index = execution.add_local_slave(lc["LocalSlave"](fmu_path=str(p.fmu),
+                                                       instance_name=instance))
+    if index < 0:
+        raise RuntimeError(f"libcosim: could not load {p.fmu}: {lc['error']()}")
+    for name, value in p.start.items():
+        if not execution.real_initial_value(index, p.vr[name], value):
+            raise RuntimeError(f"libcosim: could not set {name!r}: {lc['error']()}")
+    return index
+
+
+def _libcosim_time_series(lc: dict, execution: Any) -> Any:
+    series = lc["Observer"].create_time_series()
+    if not execution.add_observer(series):
+        raise RuntimeError(f"libcosim: could not add observer: {lc['error']()}")
+    return series
+
+
+def _libcosim_watch(lc: dict, series: Any, index: int, vr: int, what: str = "") -> None:
+    if not series.start_time_series(index, vr, lc["REAL"]):
+        raise RuntimeError(f"libcosim: cannot observe{what}: {lc['error']()}")
+
+
+def _libcosim_step(lc: dict, execution: Any, n: int) -> None:
+    if not execution.step(n):
+        raise RuntimeError(f"libcosim: stepping failed: {lc['error']()}")
+
+
+def _libcosim_read(observer: Any, series: Sequence[tuple[int, int]], n_steps: int,
+                   step_ns: int, whats: Sequence[str]) -> list[np.ndarray]:
+    """Read ``(slave index, vr)`` series of steps ``0..n_steps``, checking they are complete."""
+    expected_steps = list(range(n_steps + 1))
+    expected_times = [k * step_ns for k in expected_steps]
+    out = []
+    for (index, vr), what in zip(series, whats, strict=True):
+        times, steps, values = _libcosim_series(observer, index, vr, n_steps)
+        if steps != expected_steps or times != expected_times:
+            raise RuntimeError(f"libcosim: incomplete time series {what}")
+        out.append(np.array(values, dtype=float))
+    return out
+
+
 def simulate_fmpy(
     fmu: str | Path,
     *,
@@ -181,43 +349,11 @@ def simulate_fmpy(
 ) -> CosimResult:
     """Co-simulate ``fmu`` with fmpy's FMI 2.0 Co-Simulation slave (``fmpy-cs``)."""
     plan = _plan(fmu, stop_time, step, inputs, parameters, outputs)
-    try:
-        from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave
-    except ImportError as exc:
-        raise RuntimeError("fmpy-cs engine needs fmpy: install pyidapbc") from exc
-
-    unzip_dir = extract(str(plan.fmu))
-    try:
-        slave = FMU2Slave(
-            guid=plan.guid,
-            unzipDirectory=unzip_dir,
-            modelIdentifier=plan.model_identifier,
-            instanceName=_INSTANCE,
-        )
-        try:
-            slave.instantiate()
-            try:
-                out_vrs = [plan.vr[name] for name in plan.outputs]
-                data = np.empty((plan.n_steps + 1, len(out_vrs)))
-                slave.setupExperiment(startTime=0.0, stopTime=float(plan.time[-1]))
-                if plan.start:
-                    slave.setReal([plan.vr[n] for n in plan.start], list(plan.start.values()))
-                slave.enterInitializationMode()
-                slave.exitInitializationMode()
-                if out_vrs:
-                    data[0] = slave.getReal(out_vrs)
-                for k in range(plan.n_steps):
-                    slave.doStep(float(plan.time[k]), plan.step)
-                    if out_vrs:
-                        data[k + 1] = slave.getReal(out_vrs)
-                slave.terminate()
-            finally:
-                slave.freeInstance()
-        finally:
-            slave.freeLibrary()
-    finally:
-        shutil.rmtree(unzip_dir, ignore_errors=True)
+    with _fmpy_slave(plan, _INSTANCE) as slave:
+        out_vrs = [plan.vr[name] for name in plan.outputs]
+        data = _sample(plan.n_steps, len(out_vrs),
+                       lambda: slave.getReal(out_vrs) if out_vrs else [],
+                       lambda k: slave.doStep(float(plan.time[k]), plan.step))
     return _result(plan, data)
 
 
@@ -236,37 +372,11 @@ def simulate_ecos(
     ``set_real`` would only reach the FMU at the next step, after the ``t = 0`` sample.
     """
     plan = _plan(fmu, stop_time, step, inputs, parameters, outputs)
-    try:
-        from ecospy import EcosLib, EcosSimulation, EcosSimulationStructure
-    except (ImportError, OSError) as exc:  # OSError: native library or libtbb.so.12 missing
-        raise RuntimeError(
-            f"ecos engine unavailable ({exc}): install pyidapbc[test] (ecospy) and the "
-            "Debian package libtbb12"
-        ) from exc
-
-    def ident(name: str) -> str:
-        return f"{_INSTANCE}::{name}"
-
-    EcosLib.set_log_level("warn")
-    data = np.empty((plan.n_steps + 1, len(plan.outputs)))
-    with EcosSimulationStructure() as structure:
-        structure.add_model(_INSTANCE, str(plan.fmu))
-        parameter_set = None
-        if plan.start:
-            parameter_set = "start"
-            # Floats only: ecospy maps Python ints to Integer variables.
-            start = {ident(name): float(value) for name, value in plan.start.items()}
-            if not structure.add_parameter_set(parameter_set, start):
-                raise RuntimeError(f"ecos: could not add parameter set: {EcosLib.get_last_error()}")
-        with EcosSimulation(structure=structure, step_size=plan.step) as sim:
-            if not sim.init(0.0, parameter_set):
-                raise RuntimeError(f"ecos: initialization failed: {EcosLib.get_last_error()}")
-            idents = [ident(name) for name in plan.outputs]
-            data[0] = [sim.get_real(i) for i in idents]
-            for k in range(1, plan.n_steps + 1):
-                _check_clock("ecos", plan, k, sim.step(1))
-                data[k] = [sim.get_real(i) for i in idents]
-            sim.terminate()
+    start = {f"{_INSTANCE}::{name}": value for name, value in plan.start.items()}
+    with _ecos_sim(plan.step, [(_INSTANCE, plan.fmu)], start) as sim:
+        idents = [f"{_INSTANCE}::{name}" for name in plan.outputs]
+        data = _sample(plan.n_steps, len(idents), lambda: [sim.get_real(i) for i in idents],
+                       lambda k: _check_clock("ecos", plan, k + 1, sim.step(1)))
     return _result(plan, data)
 
 
@@ -285,51 +395,23 @@ def simulate_libcosim(
     series observer, whose step-0 sample is taken right after initialization.
     """
     plan = _plan(fmu, stop_time, step, inputs, parameters, outputs)
-    step_ns = round(plan.step * 1e9)
-    if step_ns < 1 or abs(step_ns * 1e-9 - plan.step) > _TIME_RTOL * plan.step:
-        raise ValueError(f"libcosim counts time in whole nanoseconds; step={plan.step!r} is not")
-    try:
-        from libcosimpy._internal import get_last_error_message
-        from libcosimpy.CosimEnums import CosimVariableType
-        from libcosimpy.CosimExecution import CosimExecution
-        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-        from libcosimpy.CosimObserver import CosimObserver
-        from libcosimpy.CosimSlave import CosimLocalSlave
-    except (ImportError, OSError) as exc:
-        raise RuntimeError(
-            f"libcosim engine unavailable ({exc}): install pyidapbc[test] (libcosimpy)"
-        ) from exc
-
-    log_output_level(CosimLogLevel.WARNING)  # the library default prints every FMI call
-    execution = CosimExecution.from_step_size(step_ns)
-    slave = CosimLocalSlave(fmu_path=str(plan.fmu), instance_name=_INSTANCE)
-    index = execution.add_local_slave(slave)
-    if index < 0:
-        raise RuntimeError(f"libcosim: could not load {plan.fmu}: {get_last_error_message()}")
-    for name, value in plan.start.items():
-        if not execution.real_initial_value(index, plan.vr[name], value):
-            raise RuntimeError(f"libcosim: could not set {name!r}: {get_last_error_message()}")
-    observer = CosimObserver.create_time_series()
-    if not execution.add_observer(observer):
-        raise RuntimeError(f"libcosim: could not add observer: {get_last_error_message()}")
+    step_ns = _step_ns(plan.step)
+    lc = _libcosim()  # logs warnings only: the library default prints every FMI call
+    execution = lc["Execution"].from_step_size(step_ns)
+    index = _libcosim_add(lc, execution, _INSTANCE, plan)
+    observer = _libcosim_time_series(lc, execution)
     for name in plan.outputs:
-        if not observer.start_time_series(index, plan.vr[name], CosimVariableType.REAL):
-            raise RuntimeError(f"libcosim: cannot observe {name!r}: {get_last_error_message()}")
+        _libcosim_watch(lc, observer, index, plan.vr[name], f" {name!r}")
 
     # The first step initializes the FMU (there is no separate initialize call) and the
     # observer records step 0 at that moment, so t = 0 is available only from the series.
-    if not execution.step(plan.n_steps):
-        raise RuntimeError(f"libcosim: stepping failed: {get_last_error_message()}")
+    _libcosim_step(lc, execution, plan.n_steps)
     _check_clock("libcosim", plan, plan.n_steps, execution.status().current_time * 1e-9)
-
+    columns = _libcosim_read(observer, [(index, plan.vr[name]) for name in plan.outputs],
+                             plan.n_steps, step_ns, [f"for {name!r}" for name in plan.outputs])
     data = np.empty((plan.n_steps + 1, len(plan.outputs)))
-    expected_steps = list(range(plan.n_steps + 1))
-    expected_times = [k * step_ns for k in expected_steps]
-    for j, name in enumerate(plan.outputs):
-        times, steps, values = _libcosim_series(observer, index, plan.vr[name], plan.n_steps)
-        if steps != expected_steps or times != expected_times:
-            raise RuntimeError(f"libcosim: incomplete time series for {name!r}")
-        data[:, j] = values
+    for j, column in enumerate(columns):
+        data[:, j] = column
     return _result(plan, data)
 
 
@@ -412,12 +494,9 @@ def _pair_plan(plant_fmu: str | Path, controller_fmu: str | Path, stop_time: flo
                step: float, plant_parameters: Mapping[str, float] | None,
                controller_parameters: Mapping[str, float] | None,
                outputs: Sequence[str]) -> _PairPlan:
-    from fmpy import read_model_description
-
     if isinstance(outputs, str):
         raise TypeError("outputs must be a list of variable names, not a string")
-    pv = {v.name: v for v in read_model_description(str(plant_fmu)).modelVariables}
-    cv = {v.name: v for v in read_model_description(str(controller_fmu)).modelVariables}
+    pv, cv = _variables(plant_fmu), _variables(controller_fmu)
     measured = [n for n, v in cv.items() if v.causality == "input"]
     missing = [n for n in measured if n not in pv or pv[n].causality != "output"]
     if missing:
@@ -463,70 +542,29 @@ def simulate_pair_fmpy(
     [t_k, t_k+1)); the sample at t_k is taken after the wiring (``controller.u`` = u_k)."""
     plan = _pair_plan(plant_fmu, controller_fmu, stop_time, step, plant_parameters,
                       controller_parameters, outputs)
-    from fmpy import extract
-    from fmpy.fmi2 import FMU2Slave
+    pvr, cvr = plan.plant.vr, plan.controller.vr
+    m_p, m_c = [pvr[n] for n in plan.measured], [cvr[n] for n in plan.measured]
+    a_p, a_c = [pvr[n] for n in plan.actuated], [cvr[n] for n in plan.actuated]
+    # recorded columns: the plant's outputs, then the controller's (each in requested order)
+    order = ([o for o in plan.outputs if o[0] == PLANT]
+             + [o for o in plan.outputs if o[0] == CONTROLLER])
+    r_p = [pvr[v] for i, v in order if i == PLANT]
+    r_c = [cvr[v] for i, v in order if i == CONTROLLER]
+    with ExitStack() as stack:
+        plant = stack.enter_context(_fmpy_slave(plan.plant, PLANT))
+        ctrl = stack.enter_context(_fmpy_slave(plan.controller, CONTROLLER))
 
-    slaves: dict[str, Any] = {}
-    dirs: list[str] = []
-    try:
-        for inst, p in ((PLANT, plan.plant), (CONTROLLER, plan.controller)):
-            dirs.append(extract(str(p.fmu)))
-            s = FMU2Slave(guid=p.guid, unzipDirectory=dirs[-1],
-                          modelIdentifier=p.model_identifier, instanceName=inst)
-            s.instantiate()
-            slaves[inst] = s
-            s.setupExperiment(startTime=0.0, stopTime=float(plan.time[-1]))
-            if p.start:
-                s.setReal([p.vr[n] for n in p.start], list(p.start.values()))
-            s.enterInitializationMode()
-            s.exitInitializationMode()
-        plant, ctrl = slaves[PLANT], slaves[CONTROLLER]
-        pvr, cvr = plan.plant.vr, plan.controller.vr
-        m_p, m_c = [pvr[n] for n in plan.measured], [cvr[n] for n in plan.measured]
-        a_p, a_c = [pvr[n] for n in plan.actuated], [cvr[n] for n in plan.actuated]
-        rec = {PLANT: (plant, [pvr[v] for i, v in plan.outputs if i == PLANT]),
-               CONTROLLER: (ctrl, [cvr[v] for i, v in plan.outputs if i == CONTROLLER])}
-        data = {inst: np.empty((plan.n_steps + 1, len(vrs))) for inst, (_, vrs) in rec.items()}
-        for k in range(plan.n_steps + 1):
+        def read() -> list[float]:  # wire first: the sample at t_k shows u_k = beta(x_k)
             ctrl.setReal(m_c, plant.getReal(m_p))
             plant.setReal(a_p, ctrl.getReal(a_c))
-            for inst, (s, vrs) in rec.items():
-                if vrs:
-                    data[inst][k] = s.getReal(vrs)
-            if k < plan.n_steps:
-                for s in (plant, ctrl):
-                    s.doStep(float(plan.time[k]), plan.step)
-        for s in slaves.values():
-            s.terminate()
-    finally:
-        for s in slaves.values():
-            s.freeInstance()
-            s.freeLibrary()
-        for d in dirs:
-            shutil.rmtree(d, ignore_errors=True)
-    return _pair_result(plan, _columns(plan.outputs, data))
+            return [*(plant.getReal(r_p) if r_p else []), *(ctrl.getReal(r_c) if r_c else [])]
 
+        def advance(k: int) -> None:
+            for s in (plant, ctrl):
+                s.doStep(float(plan.time[k]), plan.step)
 
-def _columns(outputs: list[tuple[str, str]],
-             data: dict[str, np.ndarray]) -> dict[tuple[str, str], np.ndarray]:
-    """Split per-instance sample arrays (columns in the order of ``outputs``) by variable."""
-    out, col = {}, {PLANT: 0, CONTROLLER: 0}
-    for inst, var in outputs:
-        out[(inst, var)] = data[inst][:, col[inst]]
-        col[inst] += 1
-    return out
-
-
-def _ecos() -> Any:
-    try:
-        import ecospy
-    except (ImportError, OSError) as exc:
-        raise RuntimeError(
-            f"ecos engine unavailable ({exc}): install pyidapbc[test] (ecospy) and the "
-            "Debian package libtbb12"
-        ) from exc
-    ecospy.EcosLib.set_log_level("warn")
-    return ecospy
+        data = _sample(plan.n_steps, len(order), read, advance)
+    return _pair_result(plan, {o: data[:, j] for j, o in enumerate(order)})
 
 
 def simulate_pair_ecos(
@@ -543,61 +581,23 @@ def simulate_pair_ecos(
     last plant outputs go to the controller, the last controller outputs to the plant."""
     plan = _pair_plan(plant_fmu, controller_fmu, stop_time, step, plant_parameters,
                       controller_parameters, outputs)
-    ecospy = _ecos()
-    data = {o: np.empty(plan.n_steps + 1) for o in plan.outputs}
-    with ecospy.EcosSimulationStructure() as structure:
-        structure.add_model(PLANT, str(plan.plant.fmu))
-        structure.add_model(CONTROLLER, str(plan.controller.fmu))
-        start = {f"{i}::{n}": float(v) for i, p in ((PLANT, plan.plant),
-                                                    (CONTROLLER, plan.controller))
-                 for n, v in p.start.items()}
-        if start and not structure.add_parameter_set("start", start):
-            raise RuntimeError(f"ecos: could not add parameter set: "
-                               f"{ecospy.EcosLib.get_last_error()}")
-        with ecospy.EcosSimulation(structure=structure, step_size=plan.step) as sim:
-            if not sim.init(0.0, "start" if start else None):
-                raise RuntimeError(f"ecos: initialization failed: "
-                                   f"{ecospy.EcosLib.get_last_error()}")
-            for k in range(plan.n_steps + 1):
-                for i, v in plan.outputs:
-                    data[(i, v)][k] = sim.get_real(f"{i}::{v}")
-                if k == plan.n_steps:
-                    break
-                x = [sim.get_real(f"{PLANT}::{n}") for n in plan.measured]
-                u = [sim.get_real(f"{CONTROLLER}::{n}") for n in plan.actuated]
-                for n, value in zip(plan.measured, x, strict=True):
-                    sim.set_real(f"{CONTROLLER}::{n}", value)
-                for n, value in zip(plan.actuated, u, strict=True):
-                    sim.set_real(f"{PLANT}::{n}", value)
-                _check_clock("ecos", plan.plant, k + 1, sim.step(1))
-            sim.terminate()
-    return _pair_result(plan, data)
+    start = {f"{i}::{n}": v for i, p in ((PLANT, plan.plant), (CONTROLLER, plan.controller))
+             for n, v in p.start.items()}
+    models = [(PLANT, plan.plant.fmu), (CONTROLLER, plan.controller.fmu)]
+    with _ecos_sim(plan.step, models, start) as sim:
 
+        def advance(k: int) -> None:
+            x = [sim.get_real(f"{PLANT}::{n}") for n in plan.measured]
+            u = [sim.get_real(f"{CONTROLLER}::{n}") for n in plan.actuated]
+            for n, value in zip(plan.measured, x, strict=True):
+                sim.set_real(f"{CONTROLLER}::{n}", value)
+            for n, value in zip(plan.actuated, u, strict=True):
+                sim.set_real(f"{PLANT}::{n}", value)
+            _check_clock("ecos", plan.plant, k + 1, sim.step(1))
 
-def _libcosim() -> dict[str, Any]:
-    try:
-        from libcosimpy._internal import get_last_error_message
-        from libcosimpy.CosimEnums import CosimVariableType
-        from libcosimpy.CosimExecution import CosimExecution
-        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-        from libcosimpy.CosimManipulator import CosimManipulator
-        from libcosimpy.CosimObserver import CosimObserver
-        from libcosimpy.CosimSlave import CosimLocalSlave
-    except (ImportError, OSError) as exc:
-        raise RuntimeError(
-            f"libcosim engine unavailable ({exc}): install pyidapbc[test] (libcosimpy)"
-        ) from exc
-    log_output_level(CosimLogLevel.WARNING)
-    return {"error": get_last_error_message, "REAL": CosimVariableType.REAL,
-            "Execution": CosimExecution, "Manipulator": CosimManipulator,
-            "Observer": CosimObserver, "LocalSlave": CosimLocalSlave}
-
-
-def _step_ns(step: float) -> int:
-    step_ns = round(step * 1e9)
-    if step_ns < 1 or abs(step_ns * 1e-9 - step) > _TIME_RTOL * step:
-        raise ValueError(f"libcosim counts time in whole nanoseconds; step={step!r} is not")
-    return step_ns
+        data = _sample(plan.n_steps, len(plan.outputs),
+                       lambda: [sim.get_real(f"{i}::{v}") for i, v in plan.outputs], advance)
+    return _pair_result(plan, {o: data[:, j] for j, o in enumerate(plan.outputs)})
 
 
 def _libcosim_record(lc: dict, execution: Any, observer: Any, series: list[tuple[int, int]],
@@ -606,14 +606,8 @@ def _libcosim_record(lc: dict, execution: Any, observer: Any, series: list[tuple
     t_end = execution.status().current_time * 1e-9
     if abs(t_end - time[-1]) > _TIME_RTOL * max(time[-1], 1e-300):
         raise RuntimeError(f"libcosim: engine time {t_end!r}, expected {time[-1]!r}")
-    out = []
-    for index, vr in series:
-        times, steps, values = _libcosim_series(observer, index, vr, n_steps)
-        if steps != list(range(n_steps + 1)) or times != [k * step_ns for k in
-                                                          range(n_steps + 1)]:
-            raise RuntimeError(f"libcosim: incomplete time series (slave {index}, vr {vr})")
-        out.append(np.array(values, dtype=float))
-    return out
+    return _libcosim_read(observer, series, n_steps, step_ns,
+                          [f"(slave {index}, vr {vr})" for index, vr in series])
 
 
 def simulate_pair_libcosim(
@@ -633,15 +627,8 @@ def simulate_pair_libcosim(
     step_ns = _step_ns(plan.step)
     lc = _libcosim()
     execution = lc["Execution"].from_step_size(step_ns)
-    index = {}
-    for inst, p in ((PLANT, plan.plant), (CONTROLLER, plan.controller)):
-        index[inst] = execution.add_local_slave(lc["LocalSlave"](fmu_path=str(p.fmu),
-                                                                 instance_name=inst))
-        if index[inst] < 0:
-            raise RuntimeError(f"libcosim: could not load {p.fmu}: {lc['error']()}")
-        for name, value in p.start.items():
-            if not execution.real_initial_value(index[inst], p.vr[name], value):
-                raise RuntimeError(f"libcosim: could not set {name!r}: {lc['error']()}")
+    index = {inst: _libcosim_add(lc, execution, inst, p)
+             for inst, p in ((PLANT, plan.plant), (CONTROLLER, plan.controller))}
     manipulator = lc["Manipulator"].create_override()
     last = lc["Observer"].create_last_value()
     series = lc["Observer"].create_time_series()
@@ -652,8 +639,7 @@ def simulate_pair_libcosim(
     vr = {PLANT: plan.plant.vr, CONTROLLER: plan.controller.vr}
     wanted = [(index[i], vr[i][v]) for i, v in plan.outputs]
     for idx, ref in wanted:
-        if not series.start_time_series(idx, ref, lc["REAL"]):
-            raise RuntimeError(f"libcosim: cannot observe: {lc['error']()}")
+        _libcosim_watch(lc, series, idx, ref)
     m_p = [vr[PLANT][n] for n in plan.measured]
     m_c = [vr[CONTROLLER][n] for n in plan.measured]
     a_p = [vr[PLANT][n] for n in plan.actuated]
@@ -664,8 +650,7 @@ def simulate_pair_libcosim(
             u = list(last.last_real_values(index[CONTROLLER], a_c))
             manipulator.slave_real_values(index[CONTROLLER], m_c, x)
             manipulator.slave_real_values(index[PLANT], a_p, u)
-        if not execution.step(1):
-            raise RuntimeError(f"libcosim: stepping failed: {lc['error']()}")
+        _libcosim_step(lc, execution, 1)
     columns = _libcosim_record(lc, execution, series, wanted, plan.n_steps, step_ns, plan.time)
     return _pair_result(plan, dict(zip(plan.outputs, columns, strict=True)))
 
@@ -701,8 +686,6 @@ def _ssp_plan(ssp: str | Path, stop_time: float, step: float,
     import xml.etree.ElementTree as ET
     import zipfile
 
-    from fmpy import read_model_description
-
     path = Path(ssp)
     if not path.is_file():
         raise FileNotFoundError(f"SSP not found: {path}")
@@ -731,7 +714,7 @@ def _ssp_plan(ssp: str | Path, stop_time: float, step: float,
             for name, source in components.items():
                 fmu = Path(tmp) / f"{name}.fmu"
                 fmu.write_bytes(zf.read(source))
-                variables = {v.name: v for v in read_model_description(str(fmu)).modelVariables}
+                variables = _variables(fmu)
                 wanted = [var for inst, var in split if inst == name] + list(start[name])
                 for var in wanted:
                     if var not in variables:
@@ -739,13 +722,9 @@ def _ssp_plan(ssp: str | Path, stop_time: float, step: float,
                                          f"{var!r}")
                     vr[(name, var)] = variables[var].valueReference
                     causality[(name, var)] = variables[var].causality
-    # the time grid, checked like a single FMU's
-    step, stop_time = float(step), float(stop_time)
-    n_steps = round(stop_time / step)
-    if step <= 0 or n_steps < 1 or abs(n_steps * step - stop_time) > _TIME_RTOL * stop_time:
-        raise ValueError(f"stop_time={stop_time!r} is not a whole number of steps of {step!r}")
+    step, n_steps, time = _grid(stop_time, step)  # checked like a single FMU's
     return _SspPlan(path.resolve(), components, start, list(dict.fromkeys(set_names)), split,
-                    vr, causality, np.arange(n_steps + 1) * step, n_steps, step)
+                    vr, causality, time, n_steps, step)
 
 
 def _ssp_result(plan: _SspPlan, columns: list[np.ndarray]) -> CosimResult:
@@ -797,19 +776,15 @@ def simulate_ssp_ecos(ssp: str | Path, *, stop_time: float, step: float,
     plan = _ssp_plan(ssp, stop_time, step, outputs)
     if parameter_set is None and len(plan.set_names) == 1:
         parameter_set = plan.set_names[0]
-    ecospy = _ecos()
-    data = np.empty((plan.n_steps + 1, len(plan.outputs)))
     idents = [f"{i}::{v}" for i, v in plan.outputs]
-    with ecospy.EcosSimulation(step_size=plan.step, ssp_path=str(plan.ssp)) as sim:
-        if not sim.init(0.0, parameter_set):
-            raise RuntimeError(f"ecos: initialization failed: {ecospy.EcosLib.get_last_error()}")
-        data[0] = [sim.get_real(i) for i in idents]
-        for k in range(1, plan.n_steps + 1):
-            t = sim.step(1)
-            if abs(t - plan.time[k]) > _TIME_RTOL * max(plan.time[k], plan.step):
-                raise RuntimeError(f"ecos: engine time {t!r} at step {k}")
-            data[k] = [sim.get_real(i) for i in idents]
-        sim.terminate()
+
+    def check_clock(k: int, t: float) -> None:
+        if abs(t - plan.time[k]) > _TIME_RTOL * max(plan.time[k], plan.step):
+            raise RuntimeError(f"ecos: engine time {t!r} at step {k}")
+
+    with _ecos_sim(plan.step, ssp=plan.ssp, parameter_set=parameter_set) as sim:
+        data = _sample(plan.n_steps, len(idents), lambda: [sim.get_real(i) for i in idents],
+                       lambda k: check_clock(k + 1, sim.step(1)))
     return _ssp_result(plan, [data[:, j].copy() for j in range(len(idents))])
 
 
@@ -841,19 +816,15 @@ def simulate_ssp_libcosim(ssp: str | Path, *, stop_time: float, step: float,
             if idx is None or not execution.real_initial_value(idx, plan.vr[(comp, name)],
                                                                value):
                 raise RuntimeError(f"libcosim: could not set {comp}.{name}: {lc['error']()}")
-    series = lc["Observer"].create_time_series()
-    if not execution.add_observer(series):
-        raise RuntimeError(f"libcosim: could not add observer: {lc['error']()}")
+    series = _libcosim_time_series(lc, execution)
     wanted = []
     for inst, var in plan.outputs:
         idx = execution.slave_index_from_instance_name(inst)
         if idx is None:
             raise RuntimeError(f"libcosim: no slave {inst!r} in {plan.ssp.name}")
         wanted.append((idx, plan.vr[(inst, var)]))
-        if not series.start_time_series(idx, plan.vr[(inst, var)], lc["REAL"]):
-            raise RuntimeError(f"libcosim: cannot observe {inst}.{var}: {lc['error']()}")
-    if not execution.step(plan.n_steps):
-        raise RuntimeError(f"libcosim: stepping failed: {lc['error']()}")
+        _libcosim_watch(lc, series, idx, plan.vr[(inst, var)], f" {inst}.{var}")
+    _libcosim_step(lc, execution, plan.n_steps)
     return _ssp_result(plan, _libcosim_record(lc, execution, series, wanted, plan.n_steps,
                                               step_ns, plan.time))
 

@@ -19,24 +19,21 @@ from typing import TYPE_CHECKING, Any
 
 from .errors import UserError, cli_main
 from .plots import (
-    Design,
-    DesignSpec,
-    Results,
-    check_design,
+    DesignRun,
     draw_eta,
     draw_input,
     draw_pareto,
     draw_states,
     forms_text,
-    load_design,
-    load_results,
     metrics_text,
     new_figure,
     plot_design,
     plot_history,
     plot_pareto,
+    run_design,
     save_figure,
 )
+from .results import DesignSpec, Results, check_design, load_results
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -46,7 +43,7 @@ __all__ = ["Inspector", "build_inspector", "main", "save_inspection"]
 FIGSIZE = (17.0, 11.0)
 
 
-def build_inspector(fig: Figure, results: Results, design: Design,
+def build_inspector(fig: Figure, results: Results, design: DesignRun,
                     interactive: bool = False) -> Any:
     """Draw the inspector layout into ``fig``: the Pareto front (pickable if
     ``interactive``), the design's states, u(t), ||eta||^2, closed forms and metrics.
@@ -90,7 +87,7 @@ def save_inspection(results: Results, design: DesignSpec = "selected",
                     out: Path | None = None) -> list[Path]:
     """Write the figures of ``design`` and the inspector figure (``inspect<tag>``) headless."""
     target = out if out is not None else results.dir / "figures"
-    d = load_design(results, design)
+    d = run_design(results, design)
     paths = plot_history(results, target) + plot_pareto(results, target)
     paths += plot_design(results, d, target)
     fig = new_figure(FIGSIZE)
@@ -106,7 +103,7 @@ class Inspector:
     def __init__(self, fig: Figure, results: Results, design: DesignSpec = "selected") -> None:
         self.fig = fig
         self.results = results
-        self.design = load_design(results, design)
+        self.design = run_design(results, design)
         fig.canvas.mpl_connect("pick_event", self.on_pick)
         self.redraw()
 
@@ -132,7 +129,7 @@ class Inspector:
             return
         self.fig.suptitle(f"loading design {spec} ...", fontsize=11)
         self.fig.canvas.draw_idle()
-        self.design = load_design(self.results, spec)
+        self.design = run_design(self.results, spec)
         self.redraw()
 
 

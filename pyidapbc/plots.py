@@ -6,28 +6,36 @@ canvas, never through :mod:`matplotlib.pyplot`, so no display is needed whatever
 Each ``draw_*`` function draws into given axes (shared with the interactive
 :mod:`pyidapbc.inspect`); each ``plot_*`` function builds a figure and saves it as PNG and SVG.
 
-- :func:`load_results`: ``summary.json``, ``pareto.csv``, ``history.csv``, the study.
-- :func:`load_design`: one design (``"selected"``, ``"knee"`` or a ``pareto.csv`` index)
+- :func:`pyidapbc.results.load_results` (re-exported): the results folder.
+- :func:`run_design`: one design (``"selected"``, ``"knee"`` or a ``pareto.csv`` index)
   re-simulated over one and over ``n_periods`` periods.
 - :func:`plot_results`: every figure into ``results_dir/figures/``.
 """
 
 from __future__ import annotations
 
-import csv
 import itertools
-import json
 import math
 import textwrap
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import UserError
+from .results import (
+    DesignSpec,
+    Results,
+    check_design,
+    knee_index,
+    load_results,
+    pareto_row,
+    resolve_design,
+    row_design,
+    selected_design,
+)
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -35,12 +43,10 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from .closed_loop import ClosedLoopResult
-    from .config import Study
-    from .search.problem import DesignProblem
 
 __all__ = [
     "PAPER",
-    "Design",
+    "DesignRun",
     "Results",
     "draw_eta",
     "draw_history",
@@ -51,18 +57,17 @@ __all__ = [
     "draw_rd",
     "draw_states",
     "knee_index",
-    "load_design",
     "load_results",
     "plot_design",
     "plot_history",
     "plot_pareto",
     "plot_results",
     "rounded_forms",
+    "run_design",
     "save_figure",
 ]
 
 FloatArray = NDArray[np.float64]
-DesignSpec = str | int
 
 # The paper's reported numbers for the orbit task [section 4.2, 4.2.1].
 PAPER: dict[str, Any] = {
@@ -76,129 +81,9 @@ OBJECTIVE_LABELS = {"task": r"$J_\mathrm{task}$",
                     "complexity": "active terms"}
 
 
-# ====================================================================== the results folder
-@dataclass
-class Results:
-    """A results folder as written by ``python -m pyidapbc.study``."""
-
-    dir: Path
-    summary: dict[str, Any]
-    study_dict: dict[str, Any]
-    pareto: list[dict[str, Any]]  # one row per design, numbers as floats
-    history: list[dict[str, float]]
-    _study: Study | None = field(default=None, repr=False)
-    _problem: DesignProblem | None = field(default=None, repr=False)
-
-    @property
-    def name(self) -> str:
-        return str(self.summary.get("study") or self.study_dict.get("name", self.dir.name))
-
-    @property
-    def task(self) -> dict[str, Any]:
-        return self.study_dict.get("task", {})
-
-    @property
-    def objectives(self) -> list[str]:
-        names = self.study_dict.get("search", {}).get("objectives") or ["task", "matching",
-                                                                         "complexity"]
-        return [n for n in names if not self.pareto or n in self.pareto[0]]
-
-    @property
-    def states(self) -> list[str]:
-        return list(self.summary.get("plant", {}).get("states") or self.summary["x0"])
-
-    @property
-    def units(self) -> dict[str, str]:
-        return dict(self.summary.get("plant", {}).get("units") or {})
-
-    @property
-    def ok_rows(self) -> list[dict[str, Any]]:
-        """Pareto rows of designs that simulated (failed ones carry penalty objectives)."""
-        return [r for r in self.pareto if r.get("status") == "ok"]
-
-    def label(self, name: str) -> str:
-        unit = self.units.get(name)
-        return f"{name} [{unit}]" if unit else name
-
-    @property
-    def study(self) -> Study:
-        """The validated study (``study.json``: absolute paths)."""
-        if self._study is None:
-            from .config import Study
-
-            self._study = Study.from_dict(self.study_dict, self.dir / "study.toml")
-        return self._study
-
-    @property
-    def problem(self) -> DesignProblem:
-        """A :class:`DesignProblem` of the study (built once, loads the FMU)."""
-        if self._problem is None:
-            from .search.problem import DesignProblem
-
-            self._problem = DesignProblem(self.study)
-        return self._problem
-
-    def close(self) -> None:
-        if self._problem is not None:
-            self._problem.close()
-            self._problem = None
-
-
-def _number(v: str) -> Any:
-    try:
-        return float(v)
-    except ValueError:
-        return v
-
-
-def _read_csv(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
-def load_results(results_dir: str | Path) -> Results:
-    """Read a results folder; :class:`UserError` (one line) if it is missing or incomplete."""
-    d = Path(results_dir)
-    if not d.is_dir():
-        raise UserError(f"{d}: no such results folder")
-    summary_path = d / "summary.json"
-    if not summary_path.is_file():
-        raise UserError(f"{d}: no summary.json (not a finished study results folder)")
-    try:
-        summary = json.loads(summary_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UserError(f"{summary_path}: unreadable ({exc})") from None
-    study_path = d / "study.json"
-    if not study_path.is_file():
-        raise UserError(f"{d}: no study.json")
-    try:
-        study_dict = json.loads(study_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UserError(f"{study_path}: unreadable ({exc})") from None
-    if "selected" not in summary or "x0" not in summary:
-        raise UserError(f"{summary_path}: no 'selected' design")
-    return Results(d, summary, study_dict, _read_csv(d / "pareto.csv"),
-                   _read_csv(d / "history.csv"))
-
-
-def knee_index(rows: Sequence[dict[str, Any]]) -> int | None:
-    """The knee of the front (as in the study): the ok design closest to the ideal point in
-    normalized (task, log10 matching) space; its ``index``, None without ok designs."""
-    ok = [r for r in rows if r.get("status") == "ok"]
-    if not ok:
-        return None
-    F = np.array([[r["task"], math.log10(max(r["matching"], 1e-30))] for r in ok])
-    span = np.ptp(F, axis=0)
-    span[span == 0] = 1.0
-    d = np.linalg.norm((F - F.min(axis=0)) / span, axis=1)
-    return int(ok[int(np.argmin(d))]["index"])
-
-
 # ====================================================================== one design
 @dataclass
-class Design:
+class DesignRun:
     """One design of a results folder, re-simulated."""
 
     label: str  # "selected", "knee (#3)", "#2"
@@ -221,59 +106,15 @@ class Design:
         return np.sum(self.one.eta ** 2, axis=1)
 
 
-def _resolve(results: Results, design: DesignSpec) -> tuple[str, int | None]:
-    """``("selected", None)`` or ``("row", index)``; UserError for a bad value."""
-    if isinstance(design, str):
-        key = design.strip().lower()
-        if key == "selected":
-            return "selected", None
-        if key == "knee":
-            k = knee_index(results.pareto)
-            if k is None:
-                raise UserError(f"{results.dir / 'pareto.csv'}: no successful design, no knee")
-            return "knee", k
-        try:
-            design = int(key)
-        except ValueError:
-            raise UserError(f"--design {design!r}: expected an index, 'knee' or "
-                            "'selected'") from None
-    n = len(results.pareto)
-    if not 0 <= int(design) < n:
-        raise UserError(f"--design {design}: out of range, {results.dir / 'pareto.csv'} has "
-                        f"{n} design(s)" + (f" (0..{n - 1})" if n else ""))
-    return "row", int(design)
-
-
-def check_design(results: Results, design: DesignSpec) -> None:
-    """Raise :class:`UserError` unless ``design`` names a design of ``results``."""
-    _resolve(results, design)
-
-
-def _row_vector(problem: DesignProblem, row: dict[str, Any]) -> FloatArray:
-    names = problem.target.param_names
-    theta = np.array([float(row[n]) for n in names])
-    learned = np.array([float(row[f"x0[{n}]"]) for n in problem.genome.learn])
-    return problem.genome.encode(theta, theta != 0.0, learned)
-
-
-def _selected_vector(problem: DesignProblem, summary: dict[str, Any]) -> FloatArray:
-    from .target import TargetSystem
-
-    sel = summary["selected"]
-    ts = TargetSystem.from_sympy(problem.library, sel["H_d"], sel["J_d"], sel["R_d"],
-                                 structure=problem.target.structure)
-    learned = np.array([float(summary["x0"][n]) for n in problem.genome.learn])
-    return problem.genome.encode(ts.theta, ts.masks, learned)
-
-
-def load_design(results: Results, design: DesignSpec = "selected",
-                n_periods: int = PAPER["n_periods"]) -> Design:
-    """Re-simulate a design over one period and over ``n_periods`` periods."""
-    kind, index = _resolve(results, design)
+def run_design(results: Results, design: DesignSpec = "selected",
+               n_periods: int = PAPER["n_periods"]) -> DesignRun:
+    """Re-simulate a design (see :func:`pyidapbc.results.resolve_design`) over one period
+    and over ``n_periods`` periods."""
+    kind, index = resolve_design(results.pareto, design, results.dir / "pareto.csv")
     problem = results.problem
     if kind == "selected":
         sel = results.summary["selected"]
-        vector = _selected_vector(problem, results.summary)
+        vector = selected_design(problem, results.summary, results.dir / "summary.json")[0]
         objectives = {k: float(v) if v is not None else math.nan
                       for k, v in sel.get("objectives", {}).items()}
         metrics = {k: float(v) if v is not None else math.nan
@@ -283,8 +124,8 @@ def load_design(results: Results, design: DesignSpec = "selected",
         forms = {k: sel[k] for k in ("H_d", "J_d", "R_d", "u", "eta") if k in sel}
         label, tag = "selected", ""
     else:
-        row = next(r for r in results.pareto if int(r["index"]) == index)
-        vector = _row_vector(problem, row)
+        row = pareto_row(results.pareto, index)
+        vector = row_design(problem, row)[0]
         objectives = {k: float(row[k]) for k in ("task", "matching", "complexity") if k in row}
         metrics = {"mean_eta_sq": float(row.get("mean_eta_sq", math.nan))}
         n_terms = int(row.get("n_terms", 0))
@@ -302,12 +143,13 @@ def load_design(results: Results, design: DesignSpec = "selected",
     rd = np.full(len(one.t), np.nan)
     if ok.any():
         rd[ok] = np.linalg.eigvalsh(problem.target.R_d(one.x[ok])).min(axis=1)
-    return Design(label=label, tag=tag, index=index, vector=vector, x0=x0,
-                  objectives=objectives, metrics=metrics, n_terms=n_terms, one=one,
-                  periods=periods, n_periods=n_periods, horizon=T, rd_min_eig=rd, forms=forms)
+    return DesignRun(label=label, tag=tag, index=index, vector=vector, x0=x0,
+                     objectives=objectives, metrics=metrics, n_terms=n_terms, one=one,
+                     periods=periods, n_periods=n_periods, horizon=T, rd_min_eig=rd,
+                     forms=forms)
 
 
-def design_forms(results: Results, design: Design, control: bool = False) -> dict[str, Any]:
+def design_forms(results: Results, design: DesignRun, control: bool = False) -> dict[str, Any]:
     """Closed-form strings (``summary.json`` layout) of ``design``: from the summary for the
     selected design; otherwise ``H_d``, ``J_d``, ``R_d`` from the target system and, with
     ``control``, all of :func:`pyidapbc.export.closed_forms` (``u``, ``eta``: seconds)."""
@@ -399,7 +241,7 @@ def draw_history(axes: Sequence[Axes], history: Sequence[dict[str, float]]) -> N
     ax.grid(True, alpha=0.3)
 
 
-def draw_states(axes: Sequence[Axes], results: Results, design: Design) -> None:
+def draw_states(axes: Sequence[Axes], results: Results, design: DesignRun) -> None:
     """States over one period, one axis per state: initial and final values as red dots and
     the target ``q*`` at ``T/2`` as a blue cross (the paper's trajectory figure)."""
     task = results.task
@@ -429,7 +271,7 @@ def draw_states(axes: Sequence[Axes], results: Results, design: Design) -> None:
         axes[0].set_title(f"simulation {res.message}", color="red", fontsize=9)
 
 
-def draw_periods(axes: Sequence[Axes], results: Results, design: Design) -> None:
+def draw_periods(axes: Sequence[Axes], results: Results, design: DesignRun) -> None:
     """States over ``n_periods`` periods with the period boundaries and ``x0`` marked."""
     res = design.periods
     if res is None:
@@ -454,7 +296,7 @@ def draw_periods(axes: Sequence[Axes], results: Results, design: Design) -> None
         axes[0].set_title(f"simulation {res.message}", color="red", fontsize=9)
 
 
-def draw_input(ax: Axes, results: Results, design: Design) -> None:
+def draw_input(ax: Axes, results: Results, design: DesignRun) -> None:
     """The control input ``u(t)`` over one period."""
     inputs = results.summary.get("plant", {}).get("inputs") or ["u"]
     res = design.one
@@ -468,7 +310,7 @@ def draw_input(ax: Axes, results: Results, design: Design) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def draw_eta(ax: Axes, results: Results, design: Design) -> None:
+def draw_eta(ax: Axes, results: Results, design: DesignRun) -> None:
     """``||eta(x(t))||^2`` along the orbit (log scale) with its mean and the paper's mean."""
     e = design.eta_sq
     t = design.one.t
@@ -488,7 +330,7 @@ def draw_eta(ax: Axes, results: Results, design: Design) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def draw_rd(ax: Axes, results: Results, design: Design) -> None:
+def draw_rd(ax: Axes, results: Results, design: DesignRun) -> None:
     """Minimum eigenvalue of ``R_d(x(t))`` along the orbit, indefinite intervals shaded."""
     t, lam = design.one.t, design.rd_min_eig
     ax.plot(t, lam, color="C4")
@@ -583,7 +425,7 @@ def draw_pairwise(axes: Sequence[Axes], results: Results) -> None:
         axes[0].legend(fontsize=7, loc="best")
 
 
-def forms_text(results: Results, design: Design, width: int = 70, max_lines: int = 4) -> str:
+def forms_text(results: Results, design: DesignRun, width: int = 70, max_lines: int = 4) -> str:
     """Rounded closed forms (4 significant digits) as wrapped, truncated plain text."""
     forms = rounded_forms({k: v for k, v in design_forms(results, design).items()
                            if k in ("H_d", "J_d", "R_d", "u")}, results.states)
@@ -607,7 +449,7 @@ def forms_text(results: Results, design: Design, width: int = 70, max_lines: int
     return "\n".join(lines)
 
 
-def metrics_text(results: Results, design: Design) -> str:
+def metrics_text(results: Results, design: DesignRun) -> str:
     """Objectives, metrics and (for the selected design) the stability analysis."""
     lines = [f"design {design.label}: {design.n_terms} terms, status {design.one.status}"]
     for k, v in design.objectives.items():
@@ -695,7 +537,7 @@ def plot_pareto(results: Results, out: Path) -> list[Path]:
     return paths
 
 
-def plot_design(results: Results, design: Design, out: Path) -> list[Path]:
+def plot_design(results: Results, design: DesignRun, out: Path) -> list[Path]:
     """Trajectory figures of one design: one period, ``n_periods`` periods, u, ||eta||^2,
     min eig R_d.  File names end in ``design.tag``."""
     n = len(results.states)
@@ -734,7 +576,7 @@ def plot_results(results_dir: str | Path, design: DesignSpec = "selected",
     check_design(results, design)
     target = Path(out) if out is not None else results.dir / "figures"
     try:
-        d = load_design(results, design, n_periods)
+        d = run_design(results, design, n_periods)
         paths = plot_history(results, target) + plot_pareto(results, target)
         paths += plot_design(results, d, target)
     finally:

@@ -19,15 +19,14 @@ import numpy as np
 from .errors import cli_main
 from .plots import (
     PAPER,
-    Design,
-    Results,
-    load_design,
-    load_results,
+    DesignRun,
     plot_design,
     plot_history,
     plot_pareto,
     rounded_forms,
+    run_design,
 )
+from .results import Results, load_results
 
 __all__ = ["indefinite_intervals", "latex_forms", "write_report"]
 
@@ -202,7 +201,7 @@ def _closed_forms(results: Results) -> list[str]:
     return lines
 
 
-def _metrics(results: Results, design: Design) -> list[str]:
+def _metrics(results: Results, design: DesignRun) -> list[str]:
     sel = results.summary["selected"]
     a = results.summary.get("analysis") or {}
     orbit = results.task.get("kind") == "orbit"
@@ -284,7 +283,7 @@ def _stability(results: Results) -> list[str]:
     return lines
 
 
-def _damping(results: Results, design: Design) -> list[str]:
+def _damping(results: Results, design: DesignRun) -> list[str]:
     lam = design.rd_min_eig
     t = design.one.t
     ok = np.isfinite(lam)
@@ -316,7 +315,7 @@ def _damping(results: Results, design: Design) -> list[str]:
     return lines + [""]
 
 
-def _figures(results: Results, design: Design, figdir: Path) -> list[str]:
+def _figures(results: Results, design: DesignRun, figdir: Path) -> list[str]:
     lines = ["## Figures", ""]
     found = False
     for stem, caption in FIGURES:
@@ -341,7 +340,7 @@ def write_report(results_dir: str | Path, plots: bool | None = None) -> Path:
     """
     results = load_results(results_dir)
     try:
-        design = load_design(results, "selected")
+        design = run_design(results, "selected")
         figdir = results.dir / "figures"
         expected = [figdir / f"{stem.format(n=design.n_periods)}.png" for stem, _ in FIGURES]
         if plots or (plots is None and not all(p.is_file() for p in expected)):

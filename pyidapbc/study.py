@@ -15,8 +15,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from .errors import UserError, cli_main
 
 log = logging.getLogger("pyidapbc.study")
@@ -107,13 +105,10 @@ def _select(front: list, names: tuple[str, ...], which: tuple[str, ...]) -> dict
     if "best_task" in which:
         out["best_task"] = min(ok, key=lambda i: front[i].objectives["task"])
     if "knee" in which:
-        # closest to the ideal point in normalized (task, log10 matching) space
-        F = np.array([[front[i].objectives["task"],
-                       np.log10(max(front[i].objectives["matching"], 1e-30))] for i in ok])
-        span = np.ptp(F, axis=0)
-        span[span == 0] = 1.0
-        d = np.linalg.norm((F - F.min(axis=0)) / span, axis=1)
-        out["knee"] = ok[int(np.argmin(d))]
+        from .results import knee_position
+
+        out["knee"] = ok[knee_position([front[i].objectives["task"] for i in ok],
+                                       [front[i].objectives["matching"] for i in ok])]
     return out
 
 
