@@ -8,15 +8,17 @@ Ctrl-C stops cleanly after the current generation and says how to resume.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import UserError, cli_main
+
+if TYPE_CHECKING:
+    from .config import Study
 
 log = logging.getLogger("pyidapbc.study")
 
@@ -29,7 +31,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("study", help="study file (TOML), e.g. studies/orbit.toml")
     p.add_argument("--out", default=None, help="results folder (default: output.dir)")
     p.add_argument("--workers", type=int, default=None,
-                   help="evaluation processes (default: search.workers; 0 = all cores)")
+                   help="evaluation processes (default: search.workers; 0 = all cores; at "
+                   "most the core count unless --oversubscribe)")
+    p.add_argument("--oversubscribe", action="store_true",
+                   help="allow more workers than CPU cores (search.oversubscribe = true)")
     p.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="evaluate on an existing Dask cluster (scheduler address)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
@@ -296,21 +301,36 @@ class _Interrupted(Exception):
         self.generation = generation
 
 
+def study_from_args(args: argparse.Namespace) -> Study:
+    """The study of a command line: the file (its warnings printed), then ``--quick`` and the
+    options ``--seed``, ``--workers``, ``--oversubscribe``, validated like the keys they set
+    (errors name the option) and checked against this machine's cores and memory."""
+    import warnings
+
+    from .config import ConfigWarning, check_machine, load_study
+
+    with warnings.catch_warnings(record=True) as doubts:
+        warnings.simplefilter("always", ConfigWarning)
+        study = load_study(args.study, machine=False)
+    for w in doubts:
+        print(f"warning: {w.message}", file=sys.stderr)
+    if args.quick:
+        study = study.quick()
+    options = {"search.seed": ("--seed", args.seed), "search.workers": ("--workers", args.workers),
+               "search.oversubscribe": ("--oversubscribe", args.oversubscribe or None)}
+    changes = {key: value for key, (_, value) in options.items() if value is not None}
+    sources = {key: flag for key, (flag, value) in options.items() if value is not None}
+    if changes:
+        study = study.updated(changes, sources)
+    check_machine(study, local=args.dask is None, sources=sources)
+    return study
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from .config import load_study
-
-    study = load_study(args.study)
-    if args.quick:
-        study = study.quick()
-    if args.seed is not None:
-        study = dataclasses.replace(study, search=dataclasses.replace(study.search,
-                                                                      seed=args.seed))
-    workers = study.search.n_workers if args.workers is None else (args.workers or
-                                                                   study.search.n_workers)
-    if args.workers is not None and args.workers < 0:
-        raise UserError(f"--workers {args.workers}: expected a number >= 0")
+    study = study_from_args(args)
+    workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
     out = Path(args.out) if args.out else study.output.dir
     try:
         out.mkdir(parents=True, exist_ok=True)

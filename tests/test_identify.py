@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
+from pyidapbc.builder import identify_library
 from pyidapbc.config import IdentifyConfig, load_study
 from pyidapbc.dictionary import PolynomialLibrary
 from pyidapbc.equilibrium import Region
@@ -322,12 +323,15 @@ def test_identify_table_is_validated(fmus, tmp_path):
              "samples = 64\nvalidation_samples = 100\ntolerance = 1e-8\nseed = 4")
     s = load_study(study_file(tmp_path, fmu, identify=table))
     ident = s.plant.identify
-    assert ident == IdentifyConfig(("polynomial", "trigonometric"), 2, 2, ("1/(3 + x)",),
-                                   {"x": (-1.0, 1.0)}, 64, 100, 1e-8, 4)
-    assert ident.n_terms(2) == 6 + 8 + 1 == ident.library(["x", "p"]).n_terms
-    for other in (IdentifyConfig(("trigonometric",), n_frequencies=3),
-                  IdentifyConfig((), terms=("x*p",)), IdentifyConfig(degree=5)):
-        assert other.n_terms(3) == other.library(["x", "p", "q"]).n_terms
+    assert (ident.family, ident.degree, ident.n_frequencies, ident.terms, ident.region,
+            ident.samples, ident.validation_samples, ident.tolerance, ident.seed) == (
+        ("polynomial", "trigonometric"), 2, 2, ("1/(3 + x)",), {"x": (-1.0, 1.0)}, 64, 100,
+        1e-8, 4)
+    assert ident.n_terms(2) == 6 + 8 + 1 == identify_library(ident, ["x", "p"]).n_terms
+    for other in (IdentifyConfig.model_construct(family=("trigonometric",), n_frequencies=3),
+                  IdentifyConfig.model_construct(family=(), terms=("x*p",)),
+                  IdentifyConfig(degree=5)):
+        assert other.n_terms(3) == identify_library(other, ["x", "p", "q"]).n_terms
     again = type(s).from_dict(json.loads(s.to_json()), s.path)
     assert again.plant.identify == ident
     bad = {
