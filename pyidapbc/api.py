@@ -77,21 +77,34 @@ class Result:
         default the knee, and ``study.json``) that :func:`load` and the command lines read.
         ``study``: the study the problem was built from (default: the problem's own, or one
         written from the problem's domain objects)."""
+        import time
+
         from . import results
         from .builder import study_of
+        from .resultsdir import RunFolder
 
         out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
         study = study or self.problem.study or study_of(self.problem, out.name)
-        results.write_study_copy(out, study)
-        results.write_pareto(out, self.problem, self.search.front)
-        results.write_history(out, self.search.history)
         chosen = design or self.select("knee")
-        results.write_summary(out, study, chosen, {
-            "search": {"generations": self.search.generations,
-                       "evaluations": self.search.evaluations,
-                       "failures": self.search.failures, "seconds": self.search.seconds,
-                       "front_size": len(self.search.front)}})
+        started = time.time()
+        folder = RunFolder(out, ["pyidapbc.api.Result.save", str(out)])
+        staging = folder.open(resume=False)
+        try:
+            results.write_study_copy(staging, study)
+            results.write_pareto(staging, self.problem, self.search.front)
+            results.write_history(staging, self.search.history)
+            results.write_summary(staging, study, chosen, {
+                "search": {"generations": self.search.generations,
+                           "evaluations": self.search.evaluations,
+                           "failures": self.search.failures, "seconds": self.search.seconds,
+                           "front_size": len(self.search.front)}})
+            folder.write_manifest(started)
+            folder.commit()
+        except BaseException:
+            folder.discard_if_empty()
+            raise
+        finally:
+            folder.close()
         return out
 
 

@@ -16,6 +16,7 @@ import csv
 import json
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,9 +34,13 @@ DesignSpec = str | int
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def _finite(value: float) -> float | None:
@@ -105,13 +110,17 @@ def write_history(out: Path, history: Sequence[dict]) -> None:
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        if rows:
-            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            if rows:
+                writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+                writer.writeheader()
+                writer.writerows(rows)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def write_study_copy(out: Path, study: Study) -> None:
@@ -172,7 +181,8 @@ class Results:
     def study(self) -> Study:
         """The validated study (``study.json``: absolute paths)."""
         if self._study is None:
-            self._study = Study.from_dict(self.study_dict, self.dir / "study.toml")
+            _check_expressions(self.study_dict, self.states, self.dir / "study.json")
+            self._study = Study.from_dict(self.study_dict, self.dir / "study.json")
         return self._study
 
     @property
@@ -204,6 +214,7 @@ class Results:
                 raise UserError(f"{path}: unknown coefficient or state {exc}") from None
             design.evaluation = _stored_evaluation(problem, design, sel)
             return design
+        assert index is not None  # resolve_design gives an index for rows and the knee
         row = pareto_row(self.pareto, index)
         if row["status"] != "ok":
             raise UserError(f"{self.dir / 'pareto.csv'}: design {index} failed "
@@ -237,6 +248,35 @@ class Results:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+#: Names a dictionary expression of a results folder may use besides the states.
+_FUNCTIONS = frozenset({"sin", "cos", "tan", "exp", "log", "sqrt", "sinh", "cosh", "tanh",
+                        "asin", "acos", "atan", "Abs", "abs", "pi", "E"})
+_TOKEN = re.compile(r"\s*(?:(\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?)"
+                    r"|([A-Za-z_][A-Za-z0-9_]*)|(\*\*|[-+*/^(),]))\s*")
+
+
+def _check_expressions(study: dict[str, Any], states: Sequence[str], path: Path) -> None:
+    """Refuse dictionary expressions in ``study.json`` made of anything but numbers, the
+    states, the elementary functions, ``+ - * / ^ **`` and parentheses: a results folder is
+    untrusted input, and the study's parser hands these strings to sympy."""
+    d = study.get("dictionary")
+    exprs = d.get("expressions", []) if isinstance(d, dict) else []
+    if not isinstance(exprs, list):
+        raise UserError(f"{path}: dictionary.expressions: expected a list of strings")
+    allowed = set(states) | _FUNCTIONS
+    for i, e in enumerate(exprs):
+        if not isinstance(e, str):
+            raise UserError(f"{path}: dictionary.expressions[{i}]: expected a string")
+        pos = 0
+        while pos < len(e):
+            m = _TOKEN.match(e, pos)
+            if m is None or m.end() == pos or (m.group(2) and m.group(2) not in allowed):
+                bad = m.group(2) if m is not None and m.group(2) else e[pos:pos + 10]
+                raise UserError(f"{path}: dictionary.expressions[{i}]: {bad!r} is not a "
+                                "number, a state or an elementary function")
+            pos = m.end()
 
 
 def _numbers(d: Any, path: Path) -> dict[str, float]:
@@ -306,13 +346,20 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def load_results(results_dir: str | Path) -> Results:
-    """Read a results folder; :class:`UserError` (one line) if it is missing or incomplete."""
+    """Read a results folder; :class:`UserError` (one line) if it is missing, incomplete or
+    mixed (:func:`pyidapbc.resultsdir.verify`: every recorded file must be the one of the
+    run in ``manifest.json``)."""
+    from .resultsdir import verify
+
     d = Path(results_dir)
     if not d.is_dir():
-        raise UserError(f"{d}: no such results folder")
+        raise UserError(f"{d}: no such results folder" if not d.exists() else
+                        f"{d}: not a folder (expected a study's results folder)")
     summary_path = d / "summary.json"
-    if not summary_path.is_file():
+    if not summary_path.is_file() and not (d / "manifest.json").exists() \
+            and not (d / ".staging").is_dir():
         raise UserError(f"{d}: no summary.json (not a finished study results folder)")
+    verify(d)
     summary = _read_json(summary_path)
     study_path = d / "study.json"
     if not study_path.is_file():
@@ -320,8 +367,30 @@ def load_results(results_dir: str | Path) -> Results:
     study_dict = _read_json(study_path)
     if "selected" not in summary or "x0" not in summary:
         raise UserError(f"{summary_path}: no 'selected' design")
-    return Results(d, summary, study_dict, read_csv(d / "pareto.csv"),
-                   read_csv(d / "history.csv"))
+    pareto = read_csv(d / "pareto.csv")
+    _check_pareto(pareto, d / "pareto.csv")
+    return Results(d, summary, study_dict, pareto, read_csv(d / "history.csv"))
+
+
+def _check_pareto(rows: list[dict[str, Any]], path: Path) -> None:
+    """One line for a ``pareto.csv`` whose rows lack an integer ``index`` or a ``status``."""
+    seen: set[int] = set()
+    for k, row in enumerate(rows):
+        index = row.get("index")
+        if not isinstance(index, float) or not index.is_integer() or index < 0:
+            raise UserError(f"{path}: row {k + 2}: index = {index!r} is not a whole number")
+        if int(index) in seen:
+            raise UserError(f"{path}: row {k + 2}: index {int(index)} appears twice")
+        seen.add(int(index))
+        if not isinstance(row.get("status"), str):
+            raise UserError(f"{path}: row {k + 2}: no status")
+        for key in ("task", "matching", "complexity"):
+            value = row.get(key)
+            if key in row and not isinstance(value, float):
+                raise UserError(f"{path}: row {k + 2}: {key} = {value!r} is not a number")
+            if row["status"] == "ok" and isinstance(value, float) and not math.isfinite(value):
+                raise UserError(f"{path}: row {k + 2}: {key} = {value} for a design that "
+                                "simulated (status ok): the file is damaged")
 
 
 # -- naming a design ------------------------------------------------------------------------
