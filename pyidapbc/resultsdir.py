@@ -39,7 +39,7 @@ VERSION = 1
 RECORD = ("summary.json", "pareto.csv", "history.csv", "study.json", "study.toml",
           "checkpoint.npz")
 #: Everything else a run writes (not hashed: report/export/viewer rewrite them).
-DERIVED = ("run.log", "report.md", "figures", "export")
+DERIVED = ("run.log", "report.md", "figures", "export", "timings.json")
 _LEGACY = ("checkpoint.pkl",)
 
 

@@ -94,6 +94,13 @@ class Progress:
             eta = f"{elapsed / done * (self.total - done):.0f}s" if done else "?"
             log.info("%s %d/%d %s eta=%s", self.phase, done + 1, self.total, label, eta)
 
+    def note(self, row: dict) -> None:
+        """Refinement progress within a design (called after every SLSQP iteration): the
+        plant simulations so far and the best task value, as they are."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{row['design']} task={row['task']:.4g} "
+                                     f"simulations={row['simulations']}")
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
@@ -222,6 +229,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
 
     t_start = time.perf_counter()
     started = time.time()
+    phases: dict[str, dict[str, float]] = {}
     PHASE[0] = "setup"
     identity = study_identity(study)
     checkpoint = out / CHECKPOINT
@@ -261,13 +269,22 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                             resume=state is not None, identity=identity, callback=progress)
             bar.close()
             t_search = time.perf_counter() - t_start
+            phases["search"] = {"seconds": t_search, "evaluations": result.evaluations
+                                + len(result.front)}
+            t_refine = time.perf_counter()
             front = result.front
             results.write_pareto(out, problem, front)
             results.write_history(out, result.history)
             PHASE[0] = "refinement"
             refined, candidates = _refine(study, evaluator, front)
+            phases["refinement"] = {
+                "seconds": time.perf_counter() - t_refine,
+                "evaluations": sum(r.evaluations for k, r in refined.items()
+                                   if k == _first_name(refined, r))}
             PHASE[0] = "certification"
+            t0 = time.perf_counter()
             selected, certificate = _choose(study, problem, candidates)
+            phases["certificate"] = {"seconds": time.perf_counter() - t0}
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
@@ -287,16 +304,22 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 t0 = time.perf_counter()
                 a = selected.analyze()
                 extra["analysis"] = a
+                phases["analysis"] = {"seconds": time.perf_counter() - t0}
                 log.info("analysis: multipliers %s (%s); corrected orbit T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],
                          a["stability"], a["corrected_orbit"]["T"],
                          a["corrected_orbit"]["residual"], time.perf_counter() - t0)
             extra["seconds"] = time.perf_counter() - t_start
+            t0 = time.perf_counter()
             summary = results.write_summary(out, study, selected, extra)
+            phases["summary"] = {"seconds": time.perf_counter() - t0}
             if folder is not None:
                 folder.write_manifest(started)
             PHASE[0] = "figures and export"
-            _figures_report_export(out, selected, folder.out if folder is not None else out)
+            _figures_report_export(out, selected, folder.out if folder is not None else out,
+                                   phases)
+            phases["total"] = {"seconds": time.perf_counter() - t_start}
+            _write_phases(out, phases)
             if folder is not None:
                 PHASE[0] = "commit"
                 folder.commit()
@@ -328,7 +351,7 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
                 continue
             seen[i] = name
             t0 = time.perf_counter()
-            r = refine(evaluator, front[i], study.refine)
+            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name)
             refined[name] = r
             log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
                      "(%d iterations, %d evaluations, %.1fs)", name,
@@ -373,31 +396,51 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     return chosen, certificate
 
 
-def _figures_report_export(out: Path, selected: Any, final: Path) -> None:
+def _first_name(refined: dict[str, Any], r: Any) -> str:
+    """The first pick name under which refinement ``r`` is recorded (a design picked twice is
+    refined once)."""
+    return next(k for k, v in refined.items() if v is r)
+
+
+def _write_phases(out: Path, phases: dict) -> None:
+    """``timings.json``: wall seconds (and plant simulations where counted) per phase, for
+    ``benchmarks/study_targets.py``."""
+    (out / "timings.json").write_text(json.dumps(phases, indent=1) + "\n", encoding="utf-8")
+
+
+def _figures_report_export(out: Path, selected: Any, final: Path,
+                           phases: dict[str, dict[str, float]] | None = None) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
-    run."""
+    run.  Seconds per phase go into ``phases``."""
     from .plots import plot_results
     from .report import write_report
     from .results import load_results
 
+    phases = {} if phases is None else phases
     t0 = time.perf_counter()
     try:
         results = load_results(out)
         view = selected.shown()
         plot_results(results, view, out / "figures")
+        phases["figures"] = {"seconds": time.perf_counter() - t0}
+        t1 = time.perf_counter()
         path = write_report(results, view)
+        phases["report"] = {"seconds": time.perf_counter() - t1}
     except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
         log.warning("figures/report not written: %s", exc)
         return
     log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
              time.perf_counter() - t0)
+    t0 = time.perf_counter()
     try:
         ssp = selected.to_ssp(out / "export")
         selected.write_closed_forms(out / "export")
     except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
         log.warning("controller FMU/SSP not written: %s", exc)
         return
+    finally:
+        phases["exports"] = {"seconds": time.perf_counter() - t0}
     log.info("controller FMU and SSP in %s", final / ssp.parent.name)
 
 

@@ -136,7 +136,7 @@ def _generation(out: Path) -> int:
 def test_kill_and_resume_gives_the_same_front(tmp_path, algorithm):
     if algorithm == "age":
         pytest.importorskip("numba")
-    study = small_study(tmp_path, generations=6)
+    study = small_study(tmp_path, generations=12)  # evaluations are fast: a wide window
     study.write_text(study.read_text().replace('algorithm = "nsga2"',
                                                f'algorithm = "{algorithm}"'))
     ref, killed = tmp_path / "ref", tmp_path / "killed"
@@ -150,12 +150,12 @@ def test_kill_and_resume_gives_the_same_front(tmp_path, algorithm):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     stopped_at = _generation(killed)
-    assert 1 <= stopped_at < 6, "the run was not interrupted mid-search"
+    assert 1 <= stopped_at < 12, "the run was not interrupted mid-search"
     resumed = cli(str(study), "--out", str(killed), "--workers", "2", "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert (killed / "pareto.csv").read_text() == (ref / "pareto.csv").read_text()
     hist = read_csv(killed / "history.csv")
-    assert [int(r["generation"]) for r in hist] == list(range(1, 7))
+    assert [int(r["generation"]) for r in hist] == list(range(1, 13))
 
 
 def test_ctrl_c_checkpoints_and_says_how_to_resume(tmp_path):
