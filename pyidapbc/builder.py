@@ -1,32 +1,49 @@
 """From a validated study to the domain objects, in one place: plant, dictionary, target
-structure, task (with its assigned equilibrium and region) and the design problem.
+structure, task (with its assigned equilibrium and region), problem options and the design
+problem.
 
 Nothing below this module knows about study files; the search, the analysis and the exports
-take the objects built here.
+take the objects built here, and the study never builds anything itself.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 from .closed_loop import SimulationOptions
+from .config import (
+    IdentifyConfig,
+    OrbitTaskConfig,
+    PolynomialDictionary,
+    RegulationTaskConfig,
+    Study,
+    SympyDictionary,
+    TrigonometricDictionary,
+)
+from .dictionary import Library, PolynomialLibrary, SympyLibrary, TrigonometricLibrary
+from .identify import default_library
 from .matching import InnerOptions
 from .plant import Plant
 from .search.problem import DesignProblem, ProblemOptions
+from .target import TargetStructure
 from .tasks import OrbitTask, RegulationTask, Task
 
 
-def build_plant(study: Any) -> Plant:
+def _where(study: Study, key: str) -> str:
+    return f"{study.path or '<study>'}: {key}"
+
+
+def build_plant(study: Study) -> Plant:
     """The study's plant: the symbolic twin from ``plant.model``, or, without it, identified
     from the FMU as ``[plant.identify]`` says, on ``plant.identify.region`` (each state's
     bounds from there, else from a finite ``task.domain``, else from ``task.region``)."""
+    from .errors import ConfigError
+
     p = study.plant
     if p.model is not None:
         return Plant(p.fmu, p.model, p.parameters)
-    from .config import IdentifyConfig
-    from .errors import ConfigError
-
     ident = p.identify or IdentifyConfig()
     t = study.task
     region: dict[str, tuple[float, float]] = {}
@@ -41,40 +58,84 @@ def build_plant(study: Any) -> Plant:
                               f"no finite bounds for state {s!r} to identify the plant on: "
                               f"give plant.identify.region.{s} = [lo, hi] (or a finite "
                               f"task.domain.{s})")
-    return Plant.from_fmu(p.fmu, region, ident.library(p.state_names), p.parameters,
-                          samples=ident.samples, validation_samples=ident.validation_samples,
+    library = identify_library(ident, p.state_names)
+    return Plant.from_fmu(p.fmu, region, library, p.parameters, samples=ident.samples,
+                          validation_samples=ident.validation_samples,
                           tolerance=ident.tolerance, seed=ident.seed)
 
 
-def build_task(study: Any, plant: Plant) -> Task:
-    """The study's task object; for regulation, ``x*`` is assigned on the plant."""
+def identify_library(ident: IdentifyConfig, state_names: Any) -> Library:
+    """The identification dictionary of ``[plant.identify]``
+    (:func:`pyidapbc.identify.default_library`)."""
+    return default_library(state_names, ident.degree,
+                           ident.n_frequencies if "trigonometric" in ident.family else 0,
+                           list(ident.terms), polynomial="polynomial" in ident.family)
+
+
+def build_library(study: Study) -> Library:
+    """The dictionary of ``[dictionary]`` over the plant's states."""
+    d, names = study.dictionary, study.plant.state_names
+    if isinstance(d, PolynomialDictionary):
+        return PolynomialLibrary(names, d.degree, d.include_bias)
+    if isinstance(d, TrigonometricDictionary):
+        return TrigonometricLibrary(names, d.n_frequencies, d.include_bias)
+    assert isinstance(d, SympyDictionary)
+    return SympyLibrary(names, list(d.expressions))
+
+
+def build_structure(study: Study) -> TargetStructure:
+    """The structure of J_d and R_d of ``[target]``."""
+    t = study.target
+    return TargetStructure(len(study.plant.state_names), t.R_d_form, t.psd,
+                           frozenset(t.J_d_zero), frozenset(t.R_d_zero))
+
+
+def _regulation(study: Study, plant: Plant) -> Task:
     t = study.task
+    assert isinstance(t, RegulationTaskConfig)
     names = tuple(plant.state_names)
-    x0 = dict(zip(names, t.x0_vector(names), strict=True))
-    w = t.weights
-    if t.kind == "regulation":
-        return RegulationTask.create(
-            plant, horizon=t.horizon, x0=x0, x_star=t.x_star, position=t.position,
-            region=t.region, domain=t.domain, learn_x0=t.learn_x0,
-            where=f"{study.path}: task.x_star", gamma1=w["gamma1"], alpha3=w["alpha3"],
-            alpha_final=w["alpha_final"])
+    key = "task.q_star" if t.x_star == {t.position: t.q_star} else "task.x_star"
+    return RegulationTask.create(
+        plant, horizon=t.horizon, x0=dict(zip(names, t.x0_vector(names), strict=True)),
+        x_star=t.x_star, position=t.position, region=t.region, domain=t.domain,
+        learn_x0=t.learn_x0, where=_where(study, key), **t.weights)
+
+
+def _orbit(study: Study, plant: Plant) -> Task:
+    t = study.task
+    assert isinstance(t, OrbitTaskConfig)
+    names = tuple(plant.state_names)
     return OrbitTask.create(
-        plant, horizon=t.horizon, x0=x0, q_star=t.q_star, position=t.position,
-        momentum=t.momentum, region=t.region, domain=t.domain, learn_x0=t.learn_x0,
-        period_states=tuple(t.period_states), eigen_form=t.eigen_form,
-        **{k: float(w[k]) for k in ("alpha1", "lambda1", "alpha2", "lambda2", "alpha3", "alpha4",
-                                    "gamma1", "gamma2", "gamma3")})
+        plant, horizon=t.horizon, x0=dict(zip(names, t.x0_vector(names), strict=True)),
+        q_star=t.q_star, position=t.position, momentum=t.momentum, region=t.region,
+        domain=t.domain, learn_x0=t.learn_x0, period_states=tuple(t.period_states),
+        eigen_form=t.eigen_form, **t.weights)
 
 
-def problem_options(study: Any) -> ProblemOptions:
-    s, c = study.simulation, study.certificate
+#: The domain task of each task table.
+TASK_BUILDERS: dict[type, Callable[[Study, Plant], Task]] = {
+    RegulationTaskConfig: _regulation, OrbitTaskConfig: _orbit}
+
+
+def build_task(study: Study, plant: Plant) -> Task:
+    """The study's task object; for regulation, ``x*`` is assigned on the plant."""
+    return TASK_BUILDERS[type(study.task)](study, plant)
+
+
+def simulation_options(study: Study) -> SimulationOptions:
+    """``[simulation]`` as the closed loop's options (same names and conventions)."""
+    s = study.simulation
+    return SimulationOptions(rtol=s.rtol, atol=s.atol, max_step=s.max_step,
+                             time_budget=s.time_budget, max_steps=s.max_steps)
+
+
+def problem_options(study: Study) -> ProblemOptions:
+    c = study.certificate
     inner = InnerOptions(exact_tol=c.exact_tol, hessian_margin=c.hessian_margin) \
         if study.search.inner_least_squares else None
     return ProblemOptions(
-        simulation=SimulationOptions(rtol=s.rtol, atol=s.atol,
-                                     max_step=0.0 if math.isinf(s.max_step) else s.max_step,
-                                     time_budget=s.time_budget),
-        n_output=s.n_output,
+        simulation=simulation_options(study),
+        n_output=study.simulation.n_output,
         coefficient_bound=study.target.coefficient_bound,
         masks=study.search.sparsity in ("mask", "both"),
         prune_threshold=study.refine.prune_threshold,
@@ -86,21 +147,18 @@ def problem_options(study: Any) -> ProblemOptions:
     )
 
 
-def build_problem(study: Any) -> DesignProblem:
+def build_problem(study: Study) -> DesignProblem:
     """The design problem of a study (opens the plant FMU)."""
     plant = build_plant(study)
     try:
         task = build_task(study, plant)
-        library = study.dictionary.build(plant.state_names)
-        structure = study.target.structure(len(plant.state_names))
-        problem = DesignProblem(plant, library, structure, task, problem_options(study))
+        problem = DesignProblem(plant, build_library(study), build_structure(study), task,
+                                problem_options(study))
     except BaseException:
         plant.close()
         raise
     problem.study = study
     return problem
-
-
 def study_of(problem: DesignProblem, name: str = "study") -> Any:
     """The study that builds ``problem`` again (the inverse of :func:`build_problem`, for a
     problem made in Python): the study file's schema is the serialization of a problem."""
@@ -152,7 +210,7 @@ def study_of(problem: DesignProblem, name: str = "study") -> Any:
                    "R_d_zero": [list(e) for e in sorted(s.R_d_zero)],
                    "coefficient_bound": opt.coefficient_bound},
         "simulation": {"rtol": sim.rtol, "atol": sim.atol, "n_output": opt.n_output,
-                       "max_step": sim.max_step or math.inf,
+                       "max_step": sim.max_step or math.inf, "max_steps": sim.max_steps,
                        "time_budget": sim.time_budget or math.inf},
         "search": {"objectives": list(opt.objectives),
                    "sparsity": ("both" if "complexity" in opt.objectives else "mask")

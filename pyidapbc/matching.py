@@ -22,8 +22,9 @@ until matching is exact.  Under ``u = g^+ (f_d - f)`` the residual is ``eta`` an
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +35,8 @@ from .target import TargetSystem
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["InnerOptions", "InnerResult", "MatchingSample", "assess", "project", "residual"]
+__all__ = ["InnerOptions", "InnerResult", "MatchingSample", "assess", "project", "residual",
+           "residual_gradient"]
 
 
 @dataclass
@@ -56,12 +58,13 @@ class MatchingSample:
     @classmethod
     def build(cls, plant: Plant, library: Library, X: np.ndarray,
               x_star: np.ndarray | None = None) -> MatchingSample:
-        """Evaluate everything once: ``f``, ``g`` through the FMU, features from the
-        dictionary; ``x*`` is added to the sample (matching must hold there exactly)."""
+        """Evaluate everything once: ``f``, ``g`` through the FMU (one C call for all
+        samples, the same fmi2 calls as ``Plant.f_g``), features from the dictionary; ``x*``
+        is added to the sample (matching must hold there exactly)."""
         X = np.asarray(X, dtype=float)
         if x_star is not None:
             X = np.vstack([np.asarray(x_star, dtype=float)[None, :], X])
-        f, g = plant.f_g(X)
+        f, g = _f_g(plant, X)
         gp = Plant.g_perp(g)
         b = np.einsum("nij,nj->ni", gp, f)
         lib = library
@@ -79,11 +82,41 @@ class MatchingSample:
         return self.X.shape[0]
 
 
+def _f_g(plant: Plant, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+    from .errors import BuildError
+
+    try:
+        from .closed_loop import batch_f_g
+
+        return batch_f_g(plant, X)
+    except BuildError:  # no C compiler: one ctypes call per sample
+        return plant.f_g(X)
+
+
 def residual(target: TargetSystem, S: MatchingSample) -> FloatArray:
     """Per-sample ``||eta||^2 = ||g_perp (f - f_d)||^2``, shape (N,)."""
     f_d = target.evaluate_features(S.Phi, S.dPhi).f_d
     r = np.einsum("nij,nj->ni", S.g_perp, f_d) - S.b
     return np.sum(r**2, axis=1)
+
+
+def residual_gradient(target: TargetSystem, S: MatchingSample,
+                      params: np.ndarray) -> tuple[float, FloatArray]:
+    """Mean ``||eta||^2`` on the sample and its exact gradient with respect to the active
+    coefficients ``params`` (theta indices) [matchingconditions]:
+    ``d/dp mean ||r||^2 = 2/N sum r' dr/dp`` with the rows' Jacobian assembled directly."""
+    params = np.asarray(params, dtype=np.int64)
+    T = target.n_terms
+    act_h = params[params < T]
+    act_jr = params[params >= T] - T
+    theta = target.effective_theta
+    asm = _Assembly(target, S, act_h, act_jr)
+    r = asm.residual(theta[act_h], theta[T + act_jr]).ravel()
+    JH, JJ = asm.jacobian(theta[act_h], theta[T + act_jr])
+    g = np.zeros(params.size)
+    g[params < T] = 2.0 / S.N * (JH.T @ r)
+    g[params >= T] = 2.0 / S.N * (JJ.T @ r)
+    return float(r @ r) / S.N, g
 
 
 @dataclass(frozen=True)
@@ -96,6 +129,10 @@ class InnerOptions:
     damping: bool = True  # impose R_d >= 0 on the sample
     hessian_margin: float = 1e-3  # relative: lambda_min >= margin * lambda_max
     max_iter: int = 40  # Levenberg-Marquardt iterations of the joint solve
+    # stop the joint solve early when, at its rate over the last 5 iterations, the residual
+    # would need more than this many times max_iter iterations to reach exact matching
+    # (0: never; a change of the inner problem's results, off by default)
+    stall_factor: float = 0.0
     ridge: float = 1e-8  # pull towards the proposal, relative to the Jacobian's scale
     bound: float = math.inf  # |coefficient| box (by the scale freedom of f_d)
     damping_points: int = 64  # samples carrying the R_d >= 0 constraints (LMIs if full)
@@ -144,14 +181,189 @@ def _nullspace(A: FloatArray, rtol: float = 1e-11) -> FloatArray:
 
 
 def _lstsq(A: FloatArray, r: FloatArray, rtol: float = 1e-12) -> tuple[FloatArray, FloatArray]:
-    """Minimum-norm least-squares solution and an orthonormal basis of null(A)."""
+    """Minimum-norm least-squares solution and an orthonormal basis of null(A).
+
+    The thin SVD when A has at least as many rows as columns (its ``Vt`` is then complete):
+    the full ``U`` of a tall A (rows = samples x (n - m)) is never needed."""
     if A.shape[1] == 0:
         return np.zeros(0), np.zeros((0, 0))
-    U, s, Vt = np.linalg.svd(A, full_matrices=True)
+    U, s, Vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])
     tol = rtol * (s[0] if s.size else 0.0) * max(A.shape)
     rank = int(np.sum(s > tol))
     z = Vt[:rank].T @ ((U[:, :rank].T @ r) / s[:rank])
     return z, Vt[rank:].T
+
+
+# ------------------------------------------------------------------------------ direct assembly
+@cache
+def _native_matching() -> Callable[..., int] | None:
+    """``mt_assemble`` of native/matching.c, or None without a C compiler (numpy path)."""
+    import ctypes
+
+    from . import native
+    from .errors import BuildError
+
+    try:
+        lib = native.load("matching")
+    except BuildError:
+        return None
+    fn = lib.mt_assemble
+    fn.restype = ctypes.c_int
+    I, P = ctypes.c_int, ctypes.c_void_p  # noqa: E741, N806
+    fn.argtypes = [I, I, I, P, P, I, P, P, I, P, P, P, I, P, P, P, P, P, I]
+    return fn
+
+
+def _address(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+
+class _Assembly:
+    """The matching rows ``g_perp (f_d - f)`` on the sample and their Jacobians, assembled
+    directly from the precomputed features for fixed active sets (no full-size maps, no
+    einsum): with ``W = g_perp (J_d - R_d)`` per sample, the H_d columns are ``W dPhi_k`` and
+    the J_d/R_d column of term k of entry e is ``phi_k c_e`` with ``c_e = g_perp dM_e grad H_d``
+    [matchingconditions].  Same numbers as ``h_map``/``jr_jacobian`` up to rounding."""
+
+    def __init__(self, target: TargetSystem, S: MatchingSample, act_h: np.ndarray,
+                 act_jr: np.ndarray, NG: FloatArray | None = None) -> None:
+        """``NG``: H_d coordinates ``a_h = NG z`` (columns), default the identity."""
+        self.target, self.S = target, S
+        T = target.n_terms
+        self.act_h, self.act_jr = act_h, act_jr
+        dPhi_h = S.dPhi[:, act_h, :].transpose(0, 2, 1)  # (N, n, dh)
+        self.dPhi_h = np.ascontiguousarray(dPhi_h if NG is None else dPhi_h @ NG)
+        self.nh = self.dPhi_h.shape[2]
+        self.entry = act_jr // T  # J_d entries first, then R_d entries
+        self.term = act_jr % T
+        self.Phi_jr = np.ascontiguousarray(S.Phi[:, self.term])  # (N, djr)
+        s = target.structure
+        self.nJ = len(target.J_d_entries)
+        self.entries = target.J_d_entries + target.R_d_entries
+        self.psd, self.diagonal = s.psd, s.R_d_form == "diagonal"
+        nE = len(self.entries)
+        self.sel = np.zeros((act_jr.size, nE))
+        self.sel[np.arange(act_jr.size), self.entry] = 1.0
+        # the C assembly (native/matching.c) for J_d with a free or diagonal-factor R_d
+        self._c = None if (self.psd and not self.diagonal) else _native_matching()
+        if self._c is not None:
+            kinds = [0] * self.nJ + [2 if self.psd else 1] * (nE - self.nJ)
+            self._kind = np.array(kinds, dtype=np.int32)
+            self._E = np.array(self.entries or [(0, 0)], dtype=np.int32)
+            self._entry = np.ascontiguousarray(self.entry, dtype=np.int32)
+            self._gp = np.ascontiguousarray(S.g_perp)
+            self._b = np.ascontiguousarray(S.b)
+            self._const = [_address(a) for a in (self._gp, self._b, self.dPhi_h, self.Phi_jr,
+                                                 self._entry, self._E, self._kind)]
+
+    def _assemble(self, a_h: FloatArray, x_jr: FloatArray, jac: bool
+                  ) -> tuple[FloatArray, FloatArray | None]:
+        """(rows (N, n - m), [d rows / d z | d rows / d x_jr] as one matrix or None)."""
+        S = self.S
+        N, r = S.b.shape
+        a_h = np.ascontiguousarray(a_h, dtype=float)
+        x_jr = np.ascontiguousarray(x_jr, dtype=float)
+        res = np.empty((N, r))
+        ncol = self.nh + self.act_jr.size
+        Jm = np.empty((N * r, ncol)) if jac else None
+        ptr = _address
+        gp, b, dP, Pj, en, E, kind = self._const
+        jh = ptr(Jm) if Jm is not None else None
+        jj = jh + 8 * self.nh if jh is not None else None
+        code = self._c(N, r, self.target.n_states, gp, b, self.nh, dP, ptr(a_h),
+                       self.act_jr.size, Pj, en, ptr(x_jr), len(self.entries), E, kind,
+                       ptr(res), jh, jj, ncol)
+        if code != 0:
+            raise ValueError("matching assembly: problem too large for the C kernel")
+        return res, Jm
+
+    def stacked_jacobian(self, a_h: FloatArray, x_jr: FloatArray) -> FloatArray:
+        """``[d rows / d z | d rows / d x_jr]`` (N (n - m), nz + djr) in one matrix."""
+        if self._c is not None:
+            Jm = self._assemble(a_h, x_jr, True)[1]
+            assert Jm is not None
+            return Jm
+        return np.hstack(self.jacobian(a_h, x_jr))
+
+    def values(self, x_jr: FloatArray) -> FloatArray:
+        """Entry values (N, nE) of J_d and R_d (or L_d) at the active coefficients."""
+        return (self.Phi_jr * x_jr) @ self.sel
+
+    def JmR(self, vals: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """``J_d - R_d`` (N, n, n) and, for the factor form, L_d (N, n, n)."""
+        N, n = vals.shape[0], self.target.n_states
+        M = np.zeros((N, n, n))
+        for e, (i, j) in enumerate(self.entries[:self.nJ]):
+            M[:, i, j] += vals[:, e]
+            M[:, j, i] -= vals[:, e]
+        L = None
+        R_entries = self.entries[self.nJ:]
+        if not self.psd:
+            for e, (i, j) in enumerate(R_entries, start=self.nJ):
+                M[:, i, j] -= vals[:, e]
+                if i != j:
+                    M[:, j, i] -= vals[:, e]
+        elif self.diagonal:
+            for e, (i, _) in enumerate(R_entries, start=self.nJ):
+                M[:, i, i] -= vals[:, e] ** 2
+        else:
+            L = np.zeros((N, n, n))
+            for e, (i, j) in enumerate(R_entries, start=self.nJ):
+                L[:, i, j] = vals[:, e]
+            M -= L @ np.swapaxes(L, 1, 2)
+        return M, L
+
+    def residual(self, a_h: FloatArray, x_jr: FloatArray) -> FloatArray:
+        """Matching rows ``g_perp f_d - g_perp f`` (N, n - m) at ``a_h = NG z`` (here ``z``)."""
+        if self._c is not None:
+            return self._assemble(a_h, x_jr, False)[0]
+        S = self.S
+        dH = self.dPhi_h @ a_h  # (N, n)
+        M, _ = self.JmR(self.values(x_jr))
+        W = S.g_perp @ M
+        return (W @ dH[:, :, None])[:, :, 0] - S.b
+
+    def jacobian_h(self, x_jr: FloatArray) -> FloatArray:
+        """d rows / d a_h, (N (n - m), dh): the linear map of the H_d step."""
+        M, _ = self.JmR(self.values(x_jr))
+        W = self.S.g_perp @ M
+        return (W @ self.dPhi_h).reshape(-1, self.nh)
+
+    def jacobian(self, a_h: FloatArray, x_jr: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(d rows / d z, d rows / d x_jr), each (N (n - m), .), at ``a_h = NG z``."""
+        if self._c is not None:
+            Jm = self._assemble(a_h, x_jr, True)[1]
+            assert Jm is not None
+            return Jm[:, :self.nh], Jm[:, self.nh:]
+        S = self.S
+        N = S.N
+        vals = self.values(x_jr)
+        M, L = self.JmR(vals)
+        gp = S.g_perp
+        W = gp @ M
+        JH = (W @ self.dPhi_h).reshape(-1, self.nh)
+        dH = self.dPhi_h @ a_h  # (N, n)
+        nE = len(self.entries)
+        C = np.empty((N, gp.shape[1], nE))  # c_e = g_perp dM_e grad H_d
+        for e, (i, j) in enumerate(self.entries):
+            if e < self.nJ:
+                C[:, :, e] = gp[:, :, i] * dH[:, j, None] - gp[:, :, j] * dH[:, i, None]
+            elif not self.psd:
+                if i != j:
+                    C[:, :, e] = -(gp[:, :, i] * dH[:, j, None] + gp[:, :, j] * dH[:, i, None])
+                else:
+                    C[:, :, e] = -gp[:, :, i] * dH[:, i, None]
+            elif self.diagonal:
+                C[:, :, e] = -gp[:, :, i] * (2.0 * vals[:, e] * dH[:, i])[:, None]
+            else:
+                assert L is not None
+                Lj = L[:, :, j]  # (N, n)
+                v = Lj * dH[:, i, None]
+                v[:, i] += np.einsum("ni,ni->n", Lj, dH)
+                C[:, :, e] = -(gp @ v[:, :, None])[:, :, 0]
+        JJ = (C[:, :, self.entry] * self.Phi_jr[:, None, :]).reshape(-1, self.act_jr.size)
+        return JH, JJ
 
 
 # ------------------------------------------------------------------------------ the H_d step
@@ -166,8 +378,9 @@ class _HStep:
 
 def _h_step(target: TargetSystem, S: MatchingSample, act: np.ndarray, a_g: FloatArray,
             opt: InnerOptions) -> _HStep:
-    B = target.h_map(S.Phi, S.dPhi)[:, :, act]  # (N, n, d)
-    M = np.matmul(S.g_perp, B).reshape(-1, act.size)
+    act_jr = np.flatnonzero(target.masks[target.JR_slice])
+    asm = _Assembly(target, S, act, act_jr)
+    M = asm.jacobian_h(target.theta[target.JR_slice][act_jr])
     r = S.b.ravel()
     if opt.equilibrium and S.dPhi_star is not None:
         NG = _nullspace(S.dPhi_star[act].T)  # grad H_d(x*) = 0
@@ -253,11 +466,11 @@ def _jr_step(target: TargetSystem, S: MatchingSample, opt: InnerOptions) -> int:
     act = np.flatnonzero(target.masks[sl])
     if act.size == 0:
         return 0
-    A = target.jr_map(S.Phi, S.dPhi)[:, :, act]
-    M = np.matmul(S.g_perp, A).reshape(-1, act.size)
-    r = S.b.ravel()
     theta = target.theta
     x_g = theta[sl][act]
+    act_h = np.flatnonzero(target.masks[target.H_d_slice])
+    M = _Assembly(target, S, act_h, act).jacobian(theta[target.H_d_slice][act_h], x_g)[1]
+    r = S.b.ravel()
     MtM = M.T @ M
     mu = opt.ridge * max(float(np.trace(MtM)) / act.size, 1e-300)
     try:
@@ -278,7 +491,11 @@ def _jr_step(target: TargetSystem, S: MatchingSample, opt: InnerOptions) -> int:
 
 def _damped_lsq(target: TargetSystem, S: MatchingSample, M: FloatArray, r: FloatArray,
                 act: np.ndarray, x_g: FloatArray, mu: float, opt: InnerOptions) -> FloatArray:
-    """The J_d/R_d least squares with R_d(x_s) >= 0 at the damping points (cvxpy)."""
+    """The J_d/R_d least squares with R_d(x_s) >= 0 at the damping points: a QP given to
+    Clarabel directly for a diagonal R_d (linear constraints), an SDP through cvxpy (LMIs per
+    point) for a full one."""
+    if target.structure.R_d_form == "diagonal":
+        return _damped_lsq_diagonal(target, S, M, r, act, x_g, mu, opt)
     import cvxpy as cp
 
     rows = _damping_rows(target, S, opt.damping_points)
@@ -315,6 +532,57 @@ def _damped_lsq(target: TargetSystem, S: MatchingSample, M: FloatArray, r: Float
     if x.value is None:
         return x_g
     return np.asarray(x.value, dtype=float)
+
+
+def _damped_lsq_diagonal(target: TargetSystem, S: MatchingSample, M: FloatArray,
+                         r: FloatArray, act: np.ndarray, x_g: FloatArray, mu: float,
+                         opt: InnerOptions) -> FloatArray:
+    """Diagonal R_d: ``min (||M x - r||^2 + mu ||x - x_g||^2) / s^2`` subject to
+    ``R_d[i, i](x_s) >= 0`` at the damping points: the QP that cvxpy gives Clarabel (same
+    objective scaling ``s^2 = mean r^2``, the residual as an auxiliary variable), assembled
+    here directly, without cvxpy's canonicalisation (same optimum to the solver's
+    tolerance)."""
+    import clarabel
+    from scipy import sparse
+
+    rows = _damping_rows(target, S, opt.damping_points)
+    T = target.n_terms
+    nJ = len(target.J_d_entries)
+    entry, term = act // T, act % T
+    blocks = []
+    for e in range(len(target.R_d_entries)):
+        cols = np.flatnonzero(entry == nJ + e)
+        if cols.size:
+            C = np.zeros((rows.size, act.size))
+            C[:, cols] = S.Phi[np.ix_(rows, term[cols])]
+            blocks.append(C)
+    if not blocks:
+        return x_g
+    C = np.vstack(blocks)
+    scale2 = max(float(np.mean(r**2)), 1e-300)
+    d, k = act.size, r.size
+    # variables (x, t) with t = M x - r, as cvxpy writes sum_squares: M stays in the
+    # constraints (its conditioning, not that of M'M)
+    P = sparse.diags(np.r_[np.full(d, 2.0 * mu / scale2), np.full(k, 2.0 / scale2)],
+                     format="csc")
+    q = np.r_[-2.0 * mu * x_g / scale2, np.zeros(k)]
+    A = sparse.vstack([sparse.hstack([sparse.csc_matrix(M), -sparse.eye(k)]),
+                       sparse.hstack([sparse.csc_matrix(-C),
+                                      sparse.csc_matrix((C.shape[0], k))])], format="csc")
+    b = np.r_[r, np.zeros(C.shape[0])]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    try:
+        solver = clarabel.DefaultSolver(P, q, A, b, [clarabel.ZeroConeT(k),
+                                                     clarabel.NonnegativeConeT(C.shape[0])],
+                                        settings)
+        sol = solver.solve()
+    except Exception:  # noqa: BLE001 - a failed solve keeps the proposal, as the cvxpy path
+        return x_g
+    x = np.asarray(sol.x, dtype=float)[:d]
+    if str(sol.status) not in ("Solved", "AlmostSolved") or not np.all(np.isfinite(x)):
+        return x_g
+    return x
 
 
 def _jr_step_factor(target: TargetSystem, S: MatchingSample, opt: InnerOptions) -> int:
@@ -377,9 +645,36 @@ def _balance(target: TargetSystem, bound: float) -> None:
 
 
 # ------------------------------------------------------------------------------ joint solve
-def _rows(S: MatchingSample, maps: FloatArray) -> FloatArray:
-    """g_perp maps, stacked per sample: (N (n - m), columns)."""
-    return np.matmul(S.g_perp, maps).reshape(-1, maps.shape[-1])
+def _min_norm_lstsq(A: FloatArray, b: FloatArray) -> FloatArray:
+    """The minimum-norm least-squares solution by a complete orthogonal decomposition
+    (LAPACK gelsy, pivoted QR: several times faster than the SVD of gelsd), with numpy's
+    default rank tolerance (eps max(shape) relative)."""
+    from scipy.linalg import lstsq
+
+    cond = np.finfo(float).eps * max(A.shape)
+    return lstsq(A, b, cond=cond, lapack_driver="gelsy", check_finite=False)[0]
+
+
+def _gram(J: FloatArray) -> FloatArray:
+    """``J' J`` by BLAS dsyrk: the upper triangle only (half the products of ``J.T @ J``)."""
+    from scipy.linalg.blas import dsyrk
+
+    return dsyrk(1.0, J, trans=1, lower=0)
+
+
+def _spd_solve(A: FloatArray, b: FloatArray) -> FloatArray:
+    """``A x = b`` for a symmetric positive definite A given by its upper triangle: Cholesky
+    (LAPACK dposv, no wrapper overhead), LU of the symmetrised matrix if that fails."""
+    from scipy.linalg.lapack import dposv
+
+    _, x, info = dposv(A, b, lower=0, overwrite_a=0, overwrite_b=0)
+    if info == 0:
+        return x
+    full = np.triu(A) + np.triu(A, 1).T
+    try:
+        return np.linalg.solve(full, b)
+    except np.linalg.LinAlgError:
+        return np.full_like(b, np.nan)
 
 
 def _joint(target: TargetSystem, S: MatchingSample, act_h: np.ndarray, act_jr: np.ndarray,
@@ -387,7 +682,10 @@ def _joint(target: TargetSystem, S: MatchingSample, act_h: np.ndarray, act_jr: n
     """Levenberg-Marquardt on the bilinear matching residual in (H_d, J_d/R_d) jointly,
     with a small ridge towards the proposal (the task-shaping freedom the matching condition
     leaves), then Gauss-Newton minimum-norm steps to land on the exactly matched set;
-    ``H_d = NG z`` keeps grad H_d(x*) = 0.  Returns the iterations used."""
+    ``H_d = NG z`` keeps grad H_d(x*) = 0.  Returns the iterations used.
+
+    Residual and Jacobian come from :class:`_Assembly` (features precomputed on the sample,
+    direct assembly), the damped normal equations are solved by Cholesky."""
     sl_h, sl_jr = target.H_d_slice, target.JR_slice
     theta = target.theta
     z = NG.T @ theta[sl_h][act_h]
@@ -395,6 +693,7 @@ def _joint(target: TargetSystem, S: MatchingSample, act_h: np.ndarray, act_jr: n
     v_g = v.copy()
     nz = z.size
     sq = math.sqrt(S.N)
+    asm = _Assembly(target, S, act_h, act_jr, NG)
 
     def load(v: FloatArray) -> None:
         th = target.theta
@@ -403,34 +702,41 @@ def _joint(target: TargetSystem, S: MatchingSample, act_h: np.ndarray, act_jr: n
         target.theta = th
 
     def resid(v: FloatArray) -> FloatArray:
-        load(v)
-        f_d = target.evaluate_features(S.Phi, S.dPhi).f_d
-        return (np.einsum("nij,nj->ni", S.g_perp, f_d) - S.b).ravel() / sq
+        return asm.residual(v[:nz], v[nz:]).ravel() / sq
 
-    def jacobian() -> FloatArray:
-        JH = _rows(S, target.h_map(S.Phi, S.dPhi)[:, :, act_h]) @ NG
-        JJ = _rows(S, target.jr_jacobian(S.Phi, S.dPhi)[:, :, act_jr])
-        return np.hstack([JH, JJ]) / sq
+    def jacobian(v: FloatArray) -> FloatArray:
+        Jm = asm.stacked_jacobian(v[:nz], v[nz:])
+        Jm /= sq
+        return Jm
 
     r = resid(v)
     goal = 1e-3 * opt.exact_tol
     lam, mu, used = 1e-3, None, 0
+    history: list[float] = []
     for used in range(1, opt.max_iter + 1):  # noqa: B007 - the count is returned
         res = float(r @ r)
         if res <= goal:
             break
-        Jm = jacobian()
-        A = Jm.T @ Jm
+        history.append(res)
+        if opt.stall_factor > 0 and len(history) > 10:
+            rate = (history[-1] / history[-6]) ** 0.2  # per iteration, over the last 5
+            need = math.log(goal / res) / math.log(rate) if 0 < rate < 1 else math.inf
+            if used + need > opt.stall_factor * opt.max_iter:
+                break
+        Jm = jacobian(v)
+        A = _gram(Jm)  # upper triangle of J'J (dposv reads only it)
         if mu is None:
             mu = opt.ridge * max(float(np.trace(A)) / max(v.size, 1), 1e-300)
         grad = Jm.T @ r + mu * (v - v_g)
         merit = res + mu * float((v - v_g) @ (v - v_g))
-        D = np.diag(np.maximum(np.diag(A), 1e-300))
+        D = np.maximum(np.diag(A), 1e-300)
+        diag = np.diag_indices(v.size)
         improved = False
         for _ in range(8):
-            try:
-                step = np.linalg.solve(A + mu * np.eye(v.size) + lam * D, -grad)
-            except np.linalg.LinAlgError:
+            K = A.copy()
+            K[diag] += mu + lam * D  # A + mu I + lam diag(A)
+            step = _spd_solve(K, -grad)
+            if not np.all(np.isfinite(step)):
                 lam *= 10.0
                 continue
             r_new = resid(v + step)
@@ -448,8 +754,8 @@ def _joint(target: TargetSystem, S: MatchingSample, act_h: np.ndarray, act_jr: n
         res = float(r @ r)
         if res <= 1e-6 * goal:
             break
-        Jm = jacobian()
-        step = -np.linalg.lstsq(Jm, r, rcond=None)[0]
+        Jm = jacobian(v)
+        step = -_min_norm_lstsq(Jm, r)
         r_new = resid(v + step)
         if float(r_new @ r_new) < res:
             v, r = v + step, r_new

@@ -2,21 +2,31 @@
 
 config -> plant -> evolutionary search -> refinement -> results folder.  Progress per phase
 (a bar on a terminal, plain log lines otherwise); a checkpoint after every generation;
-Ctrl-C stops cleanly after the current generation and says how to resume.
+Ctrl-C or SIGTERM stops at once in any phase (the checkpoint of the last complete generation
+stays) and prints the command that resumes the run.  The run is written into
+``OUT/.staging/`` under a lock and moved into ``OUT`` when it has finished
+(:mod:`pyidapbc.resultsdir`).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import contextlib
+import hashlib
+import json
 import logging
+import shlex
 import signal
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .errors import UserError, cli_main
+from .errors import Interrupted, UserError, cli_main
+
+if TYPE_CHECKING:
+    from .config import Study
 
 log = logging.getLogger("pyidapbc.study")
 
@@ -29,7 +39,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("study", help="study file (TOML), e.g. studies/orbit.toml")
     p.add_argument("--out", default=None, help="results folder (default: output.dir)")
     p.add_argument("--workers", type=int, default=None,
-                   help="evaluation processes (default: search.workers; 0 = all cores)")
+                   help="evaluation processes (default: search.workers; 0 = all cores; at "
+                   "most the core count unless --oversubscribe)")
+    p.add_argument("--oversubscribe", action="store_true",
+                   help="allow more workers than CPU cores (search.oversubscribe = true)")
     p.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="evaluate on an existing Dask cluster (scheduler address)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
@@ -81,16 +94,29 @@ class Progress:
             eta = f"{elapsed / done * (self.total - done):.0f}s" if done else "?"
             log.info("%s %d/%d %s eta=%s", self.phase, done + 1, self.total, label, eta)
 
+    def note(self, row: dict) -> None:
+        """Refinement progress within a design (called after every SLSQP iteration): the
+        plant simulations so far and the best task value, as they are."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{row['design']} task={row['task']:.4g} "
+                                     f"simulations={row['simulations']}")
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
 
 
+def _close_logging() -> None:
+    root = logging.getLogger("pyidapbc")
+    for h in list(root.handlers):
+        root.removeHandler(h)
+        h.close()
+
+
 def _setup_logging(out: Path) -> None:
     root = logging.getLogger("pyidapbc")
     root.setLevel(logging.INFO)
-    for h in list(root.handlers):
-        root.removeHandler(h)
+    _close_logging()
     fmt = logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S")
     file_handler = logging.FileHandler(out / "run.log", encoding="utf-8")
     file_handler.setFormatter(fmt)
@@ -109,37 +135,121 @@ def _certificate_options(study: Any, robustness: bool) -> Any:
                               robustness=c.robustness if robustness else 0.0)
 
 
-def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
-    """The whole study; returns the summary written to ``out/summary.json``."""
+#: The phase a run is in (named when it is interrupted).
+PHASE = ["setup"]
+
+
+def study_identity(study: Any) -> dict[str, Any]:
+    """What makes two runs the same search: the resolved study (defaults filled in) with the
+    plant FMU and Modelica source replaced by their SHA-256, without what cannot change the
+    results (output folder, description, worker count).  Recorded in the checkpoint."""
+    d = json.loads(json.dumps(study.to_dict()))
+    d.pop("output", None)
+    d.pop("description", None)
+    d.get("search", {}).pop("workers", None)
+    plant = d.get("plant", {})
+    for key in ("fmu", "model"):
+        if plant.get(key):
+            path = Path(plant[key])
+            if path.is_dir():  # a Modelica package folder: hash its .mo files
+                digest = hashlib.sha256()
+                for f in sorted(path.rglob("*.mo")):
+                    digest.update(f.relative_to(path).as_posix().encode() + b"\0")
+                    digest.update(f.read_bytes())
+                plant[key] = digest.hexdigest()
+            else:
+                plant[key] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return d
+
+
+def check_dask_address(address: str) -> None:
+    """A one-line UserError unless ``address`` looks like a Dask scheduler address
+    (``tcp://host:port``, ``host:port``, ...) and dask.distributed is installed."""
+    try:
+        from distributed.comm.addressing import parse_address, parse_host_port
+    except ImportError:
+        raise UserError(f"--dask {address}: needs dask.distributed "
+                        "(pip install 'pyidapbc[dask]')") from None
+    try:
+        scheme, location = parse_address(address)
+        if scheme not in ("tcp", "tls", "ws", "wss", "ucx"):
+            raise ValueError(f"{scheme}:// cannot reach a scheduler in another process")
+        parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"--dask {address!r}: not a scheduler address ({exc}); expected e.g. "
+                        "tcp://127.0.0.1:8786") from None
+
+
+@contextlib.contextmanager
+def _evaluator(evaluator: Any, dask: str | None) -> Iterator[Any]:
+    """``evaluator`` entered and closed; an unreachable Dask scheduler is one line."""
+    try:
+        evaluator.__enter__()
+    except OSError as exc:
+        evaluator.close()
+        if dask:
+            raise UserError(f"--dask {dask}: cannot reach the scheduler ({exc})") from None
+        raise
+    try:
+        yield evaluator
+    finally:
+        evaluator.close()
+
+
+def check_seed_hamiltonian(study: Any, problem: Any) -> None:
+    """A one-line UserError if ``search.seed_hamiltonian`` cannot be written in the
+    study's dictionary (e.g. a cubic energy with ``dictionary.degree = 2``)."""
+    name = study.search.seed_hamiltonian
+    if name is None:
+        return
+    import sympy as sp
+
+    sym = problem.plant.symbolic
+    expr = sym.output_exprs.get(name)
+    if expr is None:
+        raise UserError(f"{study.path}: search.seed_hamiltonian: {name!r} is not an output of "
+                        f"{sym.name}")
+    H = sp.expand(sym.substitute_parameters(expr, problem.plant.parameters))
+    try:
+        problem.library.coefficients_of(H, list(sym.x))
+    except ValueError as exc:
+        raise UserError(f"{study.path}: search.seed_hamiltonian: {name} is not in the "
+                        f"dictionary ({exc}): widen [dictionary] (e.g. a higher degree) or "
+                        "drop the seed") from None
+
+
+def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
+        folder: Any = None) -> dict:
+    """The whole study, written into ``out`` (the staging folder of ``folder``, a
+    :class:`pyidapbc.resultsdir.RunFolder`, which is committed at the end); returns the
+    summary written to ``summary.json``."""
     from .builder import build_problem
     from .search.evaluator import Evaluator
-    from .search.run import load_checkpoint, search
+    from .search.run import CHECKPOINT, load_checkpoint, search
 
-    stop = {"flag": False}
-
-    def on_sigint(signum: int, frame: object) -> None:
-        if stop["flag"]:
-            raise KeyboardInterrupt
-        stop["flag"] = True
-        log.info("interrupt: stopping after the current generation (Ctrl-C again to abort)")
-
-    previous = signal.signal(signal.SIGINT, on_sigint)
     t_start = time.perf_counter()
+    started = time.time()
+    phases: dict[str, dict[str, float]] = {}
+    PHASE[0] = "setup"
+    identity = study_identity(study)
+    checkpoint = out / CHECKPOINT
+    state = load_checkpoint(out, identity) if resume else None  # refuse early, one line
+    if resume and state is None:
+        log.info("no checkpoint in %s: starting from the beginning", out)
+    if dask:
+        check_dask_address(dask)
     problem = build_problem(study)
     try:
+        check_seed_hamiltonian(study, problem)
         if problem.task.x_star is not None:
-            eq = problem.task.equilibrium
+            eq = getattr(problem.task, "equilibrium")  # noqa: B009 - a RegulationTask
             log.info("equilibrium x* = %s, u* = %s (assigned from %s)",
                      {k: round(v, 6) for k, v in eq.as_dict().items()},
                      [round(float(v), 6) for v in eq.u], ", ".join(eq.given))
-        with Evaluator(problem, workers, dask) as evaluator:
+        with _evaluator(Evaluator(problem, workers, dask), dask) as evaluator:
             from . import results
 
             results.write_study_copy(out, study)
-            checkpoint = out / "checkpoint.pkl"
-            if resume and not checkpoint.exists():
-                log.info("no checkpoint in %s: starting from the beginning", out)
-            state = load_checkpoint(checkpoint) if resume and checkpoint.exists() else None
             bar = Progress("search", study.search.generations, state.generation if state else 0)
             counters = {"evaluations_run": 0, "generations_run": 0}
             history: list[dict] = list(state.history) if state else []
@@ -151,20 +261,30 @@ def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
                 history.append(row)
                 results.write_history(out, history)
 
+            PHASE[0] = "search"
             result = search(problem, study.search.algorithm,
                             ("n_gen", study.search.generations),
                             population=study.search.population, seed=study.search.seed,
-                            evaluator=evaluator, checkpoint=checkpoint, resume=resume,
-                            callback=progress, stop=lambda: stop["flag"])
+                            evaluator=evaluator, checkpoint=checkpoint,
+                            resume=state is not None, identity=identity, callback=progress)
             bar.close()
-            if not result.completed:
-                raise _Interrupted(result.generations)
             t_search = time.perf_counter() - t_start
+            phases["search"] = {"seconds": t_search, "evaluations": result.evaluations
+                                + len(result.front)}
+            t_refine = time.perf_counter()
             front = result.front
             results.write_pareto(out, problem, front)
             results.write_history(out, result.history)
+            PHASE[0] = "refinement"
             refined, candidates = _refine(study, evaluator, front)
+            phases["refinement"] = {
+                "seconds": time.perf_counter() - t_refine,
+                "evaluations": sum(r.evaluations for k, r in refined.items()
+                                   if k == _first_name(refined, r))}
+            PHASE[0] = "certification"
+            t0 = time.perf_counter()
             selected, certificate = _choose(study, problem, candidates)
+            phases["certificate"] = {"seconds": time.perf_counter() - t0}
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
@@ -180,18 +300,30 @@ def run(study, out: Path, workers: int, dask: str | None, resume: bool) -> dict:
                          "" if certificate.certified else " (" + "; ".join(certificate.failures)
                          + ")")
             if problem.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
+                PHASE[0] = "analysis"
                 t0 = time.perf_counter()
                 a = selected.analyze()
                 extra["analysis"] = a
+                phases["analysis"] = {"seconds": time.perf_counter() - t0}
                 log.info("analysis: multipliers %s (%s); corrected orbit T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],
                          a["stability"], a["corrected_orbit"]["T"],
                          a["corrected_orbit"]["residual"], time.perf_counter() - t0)
             extra["seconds"] = time.perf_counter() - t_start
+            t0 = time.perf_counter()
             summary = results.write_summary(out, study, selected, extra)
-            _figures_report_export(out, selected)
+            phases["summary"] = {"seconds": time.perf_counter() - t0}
+            if folder is not None:
+                folder.write_manifest(started)
+            PHASE[0] = "figures and export"
+            _figures_report_export(out, selected, folder.out if folder is not None else out,
+                                   phases)
+            phases["total"] = {"seconds": time.perf_counter() - t_start}
+            _write_phases(out, phases)
+            if folder is not None:
+                PHASE[0] = "commit"
+                folder.commit()
     finally:
-        signal.signal(signal.SIGINT, previous)
         problem.close()
     return summary
 
@@ -219,7 +351,7 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
                 continue
             seen[i] = name
             t0 = time.perf_counter()
-            r = refine(evaluator, front[i], study.refine)
+            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name)
             refined[name] = r
             log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
                      "(%d iterations, %d evaluations, %.1fs)", name,
@@ -255,7 +387,7 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     if chosen is None:
         chosen = Design.from_evaluation(problem, ranked[0], "selected")
         certificate = chosen.certify(options)
-    if study.certificate.robustness > 0:
+    if study.certificate.robustness > 0 and certificate is not None:
         from .certificate import _robustness
 
         certificate.robustness = _robustness(
@@ -264,71 +396,132 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     return chosen, certificate
 
 
-def _figures_report_export(out: Path, selected: Any) -> None:
+def _first_name(refined: dict[str, Any], r: Any) -> str:
+    """The first pick name under which refinement ``r`` is recorded (a design picked twice is
+    refined once)."""
+    return next(k for k, v in refined.items() if v is r)
+
+
+def _write_phases(out: Path, phases: dict) -> None:
+    """``timings.json``: wall seconds (and plant simulations where counted) per phase, for
+    ``benchmarks/study_targets.py``."""
+    (out / "timings.json").write_text(json.dumps(phases, indent=1) + "\n", encoding="utf-8")
+
+
+def _figures_report_export(out: Path, selected: Any, final: Path,
+                           phases: dict[str, dict[str, float]] | None = None) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
-    run."""
+    run.  Seconds per phase go into ``phases``."""
     from .plots import plot_results
     from .report import write_report
     from .results import load_results
 
+    phases = {} if phases is None else phases
     t0 = time.perf_counter()
     try:
         results = load_results(out)
         view = selected.shown()
         plot_results(results, view, out / "figures")
+        phases["figures"] = {"seconds": time.perf_counter() - t0}
+        t1 = time.perf_counter()
         path = write_report(results, view)
+        phases["report"] = {"seconds": time.perf_counter() - t1}
     except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
         log.warning("figures/report not written: %s", exc)
         return
-    log.info("figures in %s, report %s (%.1fs)", out / "figures", path, time.perf_counter() - t0)
+    log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
+             time.perf_counter() - t0)
+    t0 = time.perf_counter()
     try:
         ssp = selected.to_ssp(out / "export")
         selected.write_closed_forms(out / "export")
     except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
         log.warning("controller FMU/SSP not written: %s", exc)
         return
-    log.info("controller FMU and SSP in %s", ssp.parent)
+    finally:
+        phases["exports"] = {"seconds": time.perf_counter() - t0}
+    log.info("controller FMU and SSP in %s", final / ssp.parent.name)
 
 
-class _Interrupted(Exception):
-    def __init__(self, generation: int) -> None:
-        self.generation = generation
+def _resume_command(args: argparse.Namespace, out: Path, resume: bool = True) -> str:
+    """The command that continues this run, with every option it was given, quoted so that
+    it pastes into a shell."""
+    cmd = ["python", "-m", "pyidapbc.study", args.study, "--out", str(out)]
+    if resume:
+        cmd.append("--resume")
+    if args.seed is not None:
+        cmd += ["--seed", str(args.seed)]
+    if args.workers is not None:
+        cmd += ["--workers", str(args.workers)]
+    if args.dask:
+        cmd += ["--dask", args.dask]
+    if args.quick:
+        cmd.append("--quick")
+    return shlex.join(cmd)
+
+
+def study_from_args(args: argparse.Namespace) -> Study:
+    """The study of a command line: the file (its warnings printed), then ``--quick`` and the
+    options ``--seed``, ``--workers``, ``--oversubscribe``, validated like the keys they set
+    (errors name the option) and checked against this machine's cores and memory."""
+    import warnings
+
+    from .config import ConfigWarning, check_machine, load_study
+
+    with warnings.catch_warnings(record=True) as doubts:
+        warnings.simplefilter("always", ConfigWarning)
+        study = load_study(args.study, machine=False)
+    for w in doubts:
+        print(f"warning: {w.message}", file=sys.stderr)
+    if args.quick:
+        study = study.quick()
+    options = {"search.seed": ("--seed", args.seed), "search.workers": ("--workers", args.workers),
+               "search.oversubscribe": ("--oversubscribe", args.oversubscribe or None)}
+    changes = {key: value for key, (_, value) in options.items() if value is not None}
+    sources = {key: flag for key, (flag, value) in options.items() if value is not None}
+    if changes:
+        study = study.updated(changes, sources)
+    check_machine(study, local=args.dask is None, sources=sources)
+    return study
 
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from .config import load_study
-
-    study = load_study(args.study)
-    if args.quick:
-        study = study.quick()
-    if args.seed is not None:
-        study = dataclasses.replace(study, search=dataclasses.replace(study.search,
-                                                                      seed=args.seed))
-    workers = study.search.n_workers if args.workers is None else (args.workers or
-                                                                   study.search.n_workers)
-    if args.workers is not None and args.workers < 0:
-        raise UserError(f"--workers {args.workers}: expected a number >= 0")
+    study = study_from_args(args)
+    workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
     out = Path(args.out) if args.out else study.output.dir
+    from .resultsdir import RunFolder
+    from .search.checkpoint import generation
+
+    folder = RunFolder(out, ["python", "-m", "pyidapbc.study", *(sys.argv[1:] if argv is None
+                                                                  else argv)])
+    staging = folder.open(args.resume)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"{out}: cannot create the results folder ({exc.strerror})") from None
-    _setup_logging(out)
-    log.info("study %s (%s): %s, %d x %d, %d worker(s) -> %s", study.name, study.path,
-             study.search.algorithm, study.search.population, study.search.generations,
-             workers, out)
-    try:
-        summary = run(study, out, workers, args.dask, args.resume)
-    except _Interrupted as stop:
-        cmd = f"python -m pyidapbc.study {args.study} --out {out} --resume"
-        if args.quick:
-            cmd += " --quick"
-        print(f"interrupted after generation {stop.generation}; checkpoint saved in {out}. "
-              f"Resume with: {cmd}", file=sys.stderr)
-        return 130
+        _setup_logging(staging)
+        log.info("study %s (%s): %s, %d x %d, %d worker(s) -> %s", study.name, study.path,
+                 study.search.algorithm, study.search.population, study.search.generations,
+                 workers, out)
+        summary = run(study, staging, workers, args.dask, args.resume, folder)
+    except Interrupted as stop:
+        name = signal.Signals(stop.signum).name
+        done = generation(staging / "checkpoint.npz")
+        if done:
+            print(f"interrupted ({name}) during the {PHASE[0]}; the search is checkpointed "
+                  f"at generation {done} in {staging}. Resume with: "
+                  f"{_resume_command(args, out)}", file=sys.stderr)
+        else:
+            folder.discard_if_empty()
+            print(f"interrupted ({name}) during the {PHASE[0]}, before the first generation "
+                  f"was complete (nothing to resume). Run again with: "
+                  f"{_resume_command(args, out, resume=False)}", file=sys.stderr)
+        return stop.exit_code
+    except BaseException:
+        folder.discard_if_empty()
+        raise
+    finally:
+        folder.close()
     sel = summary["selected"]
     cert = summary.get("certificate")
     label = ""

@@ -39,7 +39,6 @@ from ..tasks import Task
 
 PENALTY = 1e6
 MATCHING_FLOOR = 1e-30  # log10 floor of the matching objective
-MAX_STEPS = 20_000  # integrator steps per evaluation: well-behaved designs need a few hundred
 FAILED_VIOLATION = 100.0  # constraint violation of a design whose inner problem failed
 
 
@@ -124,7 +123,10 @@ class DesignProblem:
     """
 
     def __init__(self, plant: Plant, library: Library, structure: TargetStructure, task: Task,
-                 options: ProblemOptions | None = None) -> None:
+                 options: ProblemOptions | None = None,
+                 sample: MatchingSample | None = None) -> None:
+        """``sample``: the region sample of this problem if already built (a worker receives
+        its parent's: the same numbers without re-sampling the region or calling the FMU)."""
         from threadpoolctl import threadpool_limits
 
         # one BLAS thread: the same summation order in every process, so that serial,
@@ -133,7 +135,7 @@ class DesignProblem:
         self.plant, self.library, self.structure, self.task = plant, library, structure, task
         self.options = opt = options or ProblemOptions()
         self.target = TargetSystem(structure, library)
-        self.sim_options = replace(opt.simulation, max_steps=MAX_STEPS,
+        self.sim_options = replace(opt.simulation,
                                    domain={k: tuple(v) for k, v in task.domain.items()})
         self.loop = ClosedLoop(plant, self.target, self.sim_options)
         self.t = np.linspace(0.0, task.horizon, opt.n_output)
@@ -150,13 +152,15 @@ class DesignProblem:
             self.inner_options = replace(opt.inner, equilibrium=req.equilibrium,
                                          minimum=req.minimum, damping=req.damping,
                                          bound=opt.coefficient_bound)
-        X = task.region.sample(opt.matching_samples, seed=opt.sample_seed)
-        self.sample = MatchingSample.build(plant, library, X, task.x_star)
+        if sample is None:
+            X = task.region.sample(opt.matching_samples, seed=opt.sample_seed)
+            sample = MatchingSample.build(plant, library, X, task.x_star)
+        self.sample = sample
         self.study: Any = None  # the study this problem was built from, if any
 
     def __reduce__(self) -> tuple[Any, ...]:
         return (_rebuild, (self.plant, self.library, self.structure, self.task, self.options,
-                           self.study))
+                           self.study, self.sample))
 
     # -- decoding ------------------------------------------------------------------------------
     def x0(self, learned: np.ndarray) -> np.ndarray:
@@ -236,6 +240,23 @@ class DesignProblem:
         metrics.update(self.task_cost.breakdown(traj))
         return Evaluation({"task": task, "matching": matching, "complexity": self.complexity()},
                           vector, "ok", metrics, violation, design_status)
+
+    def task_gradient(self, x0: np.ndarray, params: np.ndarray | list[int]) \
+            -> tuple[float, np.ndarray, ClosedLoopResult]:
+        """``J_task`` of the current design from ``x0`` and its exact gradient with respect to
+        ``params`` (theta indices ``k >= 0``, ``-1 - i`` for ``x0[i]``): one closed-loop run
+        with forward sensitivities, ``dJ/dp = sum_k gx_k S_k + gu_k du_k/dp + geta_k
+        deta_k/dp`` [eq. approx_optimal_control_problem].  NaN value on a failed run."""
+        res = self.loop.simulate(x0, self.task.horizon, t_eval=self.t, sensitivities=params)
+        if not res.ok:
+            return math.nan, np.zeros(len(params)), res
+        traj = Trajectory(res.t, res.x, res.u, res.eta, self.state_names)
+        value = float(self.task_cost(traj))
+        gx, gu, ge = self.task_cost.gradient(traj)
+        assert res.S is not None and res.dU is not None and res.dEta is not None
+        grad = (np.einsum("kn,knp->p", gx, res.S) + np.einsum("km,kmp->p", gu, res.dU)
+                + np.einsum("kn,knp->p", ge, res.dEta))
+        return value, grad, res
 
     def check(self) -> InnerResult:
         """The inner problem's verdict on the current design without changing it."""
@@ -365,7 +386,8 @@ def _factorise(free: TargetSystem, theta: np.ndarray, x_ref: np.ndarray) -> np.n
 
 
 def _rebuild(plant: Plant, library: Library, structure: TargetStructure, task: Task,
-             options: ProblemOptions, study: Any) -> DesignProblem:
-    problem = DesignProblem(plant, library, structure, task, options)
+             options: ProblemOptions, study: Any,
+             sample: MatchingSample | None = None) -> DesignProblem:
+    problem = DesignProblem(plant, library, structure, task, options, sample)
     problem.study = study
     return problem
