@@ -343,8 +343,9 @@ class ClosedLoop:
         start = time.perf_counter()
         code = self._lib.cl_simulate_sens(
             ctypes.byref(p), _ptr(x0), float(t[0]), float(t[-1]), N, _ptr(tt), _ptr(X),
-            _ptr(U), _ptr(ETA), _ptr(S) if NP else None, _ptr(dU) if NP else None,
-            _ptr(dE) if NP else None, _ptr(info))
+            _ptr(U), _ptr(ETA), _ptr(S) if S is not None else None,
+            _ptr(dU) if dU is not None else None, _ptr(dE) if dE is not None else None,
+            _ptr(info))
         wall = time.perf_counter() - start
         p.P = 0
         if STATUS[code] == "fmu_error":
@@ -352,10 +353,11 @@ class ClosedLoop:
         if NP:  # entries after a failure are NaN, like the state
             done = int(info[4])
             for a in (S, dU, dE):
-                a[done:] = np.nan
+                if a is not None:
+                    a[done:] = np.nan
         return ClosedLoopResult(t.copy(), X, U, ETA, STATUS[code], float(info[0]),
                                 int(info[1]), int(info[2]), wall, S, dU, dE,
-                                tuple(int(v) for v in params) if NP else ())
+                                tuple(int(v) for v in params) if params is not None else ())
 
     def _recover(self) -> None:
         """After an FMU error the instance is in the FMI error state (FMI 2.0, 2.1.3): reset
@@ -503,7 +505,7 @@ def simulate_sampled(plant_fmu: str, closed_loop: ClosedLoop, x0: np.ndarray, T:
 
     plant = closed_loop.plant
     steps = int(round(T / h))
-    t = h * np.arange(steps + 1)
+    t = h * np.arange(steps + 1, dtype=np.float64)
     X = np.full((steps + 1, plant.n), np.nan)
     U = np.full((steps + 1, plant.m), np.nan)
     ETA = np.full((steps + 1, plant.n), np.nan)

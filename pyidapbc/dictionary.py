@@ -18,8 +18,9 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import combinations_with_replacement
+from typing import TypeAlias
 
 import numpy as np
 import sympy
@@ -28,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from .expressions import ExpressionError, parse_expression
 
 FloatArray = NDArray[np.float64]
-SympyLike = sympy.Expr | str | float | int
+SympyLike: TypeAlias = sympy.Expr | str | float | int
 
 __all__ = [
     "ConcatLibrary",
@@ -393,10 +394,10 @@ class TrigonometricLibrary(Library):
         G = np.zeros((N, K, n, 2, n))
         j = np.arange(n)
         G[:, :, j, :, j] = np.moveaxis(dvals, 2, 0)  # only d/dx_j of terms in x_j
-        G = G.reshape(N, K * n * 2, n)
+        flat = G.reshape(N, K * n * 2, n)
         if self.include_bias:
-            G = np.concatenate([np.zeros((N, 1, n)), G], axis=1)
-        return G
+            flat = np.concatenate([np.zeros((N, 1, n)), flat], axis=1)
+        return flat
 
     def _own_sympy_terms(self) -> list[sympy.Expr]:
         terms: list[sympy.Expr] = [sympy.Integer(1)] if self.include_bias else []
@@ -473,7 +474,7 @@ class ConcatLibrary(Library):
         for lib in libs:
             if lib.state_names != self.state_names:
                 raise ValueError("all libraries must have the same state names")
-        self.libraries = libs
+        self.libraries: list[Library] = libs
 
     @property
     def names(self) -> list[str]:
@@ -525,7 +526,7 @@ def c_features_source(library: Library) -> str:
     return "\n".join(lines)
 
 
-@dataclass
+@dataclass(init=False)
 class Expansion:
     """A scalar function ``h(x) = sum_k (coefficients * mask)_k theta_k(x)``.
 
@@ -535,16 +536,17 @@ class Expansion:
     """
 
     library: Library
-    coefficients: FloatArray | None = None
-    mask: NDArray[np.bool_] | None = field(default=None)
+    coefficients: FloatArray
+    mask: NDArray[np.bool_]
 
-    def __post_init__(self) -> None:
-        T = self.library.n_terms
-        c = np.zeros(T) if self.coefficients is None else np.array(self.coefficients, float)
-        m = np.ones(T, dtype=bool) if self.mask is None else np.array(self.mask, dtype=bool)
+    def __init__(self, library: Library, coefficients: ArrayLike | None = None,
+                 mask: ArrayLike | None = None) -> None:
+        T = library.n_terms
+        c = np.zeros(T) if coefficients is None else np.array(coefficients, float)
+        m = np.ones(T, dtype=bool) if mask is None else np.array(mask, dtype=bool)
         if c.shape != (T,) or m.shape != (T,):
             raise ValueError(f"coefficients and mask must have shape ({T},)")
-        self.coefficients, self.mask = c, m
+        self.library, self.coefficients, self.mask = library, c, m
 
     @classmethod
     def from_sympy(

@@ -25,6 +25,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache, lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +33,9 @@ from numpy.typing import NDArray
 from .dictionary import Library
 from .plant import Plant
 from .target import TargetSystem
+
+if TYPE_CHECKING:
+    import cvxpy
 
 FloatArray = NDArray[np.float64]
 
@@ -269,6 +273,7 @@ class _Assembly:
         Jm = np.empty((N * r, ncol)) if jac else None
         ptr = _address
         gp, b, dP, Pj, en, E, kind = self._const
+        assert self._c is not None  # the numpy path never assembles in C
         jh = ptr(Jm) if Jm is not None else None
         jj = jh + 8 * self.nh if jh is not None else None
         code = self._c(N, r, self.target.n_states, gp, b, self.nh, dP, ptr(a_h),
@@ -402,7 +407,9 @@ def _hessian(S: MatchingSample, act: np.ndarray, a: FloatArray) -> FloatArray:
 
 
 @lru_cache(maxsize=64)
-def _minimum_sdp(n: int, d: int) -> tuple[object, ...]:
+def _minimum_sdp(n: int, d: int) -> tuple[cvxpy.Problem, cvxpy.Variable, cvxpy.Parameter,
+                                          cvxpy.Parameter, list[cvxpy.Parameter],
+                                          cvxpy.Parameter]:
     """A parametrised cvxpy problem: min ||w - w0||^2  s.t.  H0 + sum_j w_j H_j >= eps I."""
     import cvxpy as cp
 
@@ -440,12 +447,12 @@ def _impose_minimum(S: MatchingSample, act: np.ndarray, h: _HStep,
     w0.value = h.Z.T @ (h.a - h.a_p)
     eps.value = opt.hessian_margin * scale
     try:  # no warm start: the result must not depend on earlier solves (reproducibility)
-        prob.solve(solver=cp.CLARABEL, warm_start=False)  # type: ignore[attr-defined]
-    except cp.error.SolverError:  # type: ignore[attr-defined]
+        prob.solve(solver=cp.CLARABEL, warm_start=False)
+    except cp.error.SolverError:
         return h.a, False
-    if prob.status not in ("optimal", "optimal_inaccurate") or w.value is None:  # type: ignore
+    if prob.status not in ("optimal", "optimal_inaccurate") or w.value is None:
         return h.a, False
-    a = h.a_p + h.Z @ np.asarray(w.value)  # type: ignore[attr-defined]
+    a = h.a_p + h.Z @ np.asarray(w.value)
     lam = np.linalg.eigvalsh(_hessian(S, act, a))
     return a, bool(lam[0] > 0)
 
@@ -526,8 +533,8 @@ def _damped_lsq(target: TargetSystem, S: MatchingSample, M: FloatArray, r: Float
     obj = cp.sum_squares(M @ x - r) / scale**2 + mu / scale**2 * cp.sum_squares(x - x_g)
     prob = cp.Problem(cp.Minimize(obj), cons)
     try:
-        prob.solve(solver=cp.CLARABEL, warm_start=False)  # type: ignore[attr-defined]
-    except cp.error.SolverError:  # type: ignore[attr-defined]
+        prob.solve(solver=cp.CLARABEL, warm_start=False)
+    except cp.error.SolverError:
         return x_g
     if x.value is None:
         return x_g
@@ -672,7 +679,7 @@ def _spd_solve(A: FloatArray, b: FloatArray) -> FloatArray:
         return x
     full = np.triu(A) + np.triu(A, 1).T
     try:
-        return np.linalg.solve(full, b)
+        return np.linalg.solve(full, b).astype(np.float64, copy=False)
     except np.linalg.LinAlgError:
         return np.full_like(b, np.nan)
 

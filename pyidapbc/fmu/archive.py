@@ -24,6 +24,7 @@ import stat
 import time
 import zipfile
 from pathlib import Path, PurePosixPath
+from typing import Literal
 
 from ..env import cache_dir, positive
 from ..errors import UserError
@@ -260,7 +261,7 @@ def _check_elf(path: Path, binary: Path) -> None:
         raise ArchiveError(f"{path}: {rel} is not a shared library (ELF type {etype})")
     with open(binary, "rb") as fh:
         header = fh.read(64)
-    order = "little" if head[5] == 1 else "big"
+    order: Literal["little", "big"] = "little" if head[5] == 1 else "big"
 
     def field(offset: int, size: int) -> int:
         return int.from_bytes(header[offset:offset + size], order)

@@ -13,10 +13,16 @@ import os
 import signal
 from collections.abc import Sequence
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .problem import DesignProblem, Evaluation
+
+if TYPE_CHECKING:
+    from multiprocessing.pool import Pool
+
+    from dask.distributed import Client
 
 _WORKER: DesignProblem | None = None
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -40,8 +46,8 @@ class Evaluator:
                  dask_address: str | None = None) -> None:
         self.workers = max(1, workers)
         self.dask_address = dask_address
-        self._pool = None
-        self._client = None
+        self._pool: Pool | None = None
+        self._client: Client | None = None
         self.local = problem  # serial path, seeds and refinement
 
     def __enter__(self) -> Evaluator:

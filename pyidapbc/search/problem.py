@@ -136,13 +136,14 @@ class DesignProblem:
         self.options = opt = options or ProblemOptions()
         self.target = TargetSystem(structure, library)
         self.sim_options = replace(opt.simulation,
-                                   domain={k: tuple(v) for k, v in task.domain.items()})
+                                   domain={k: (v[0], v[1]) for k, v in task.domain.items()})
         self.loop = ClosedLoop(plant, self.target, self.sim_options)
         self.t = np.linspace(0.0, task.horizon, opt.n_output)
         self.task_cost = task.cost()
         learn = tuple(task.learn_x0)
         self.genome = Genome(self.target.n_params, opt.masks, learn,
-                             tuple(tuple(task.learn_x0[k]) for k in learn), opt.coefficient_bound)
+                             tuple((task.learn_x0[k][0], task.learn_x0[k][1]) for k in learn),
+                             opt.coefficient_bound)
         self.state_names = list(plant.state_names)
         self.x0_base = task.x0_vector
         self._learn_idx = [self.state_names.index(k) for k in learn]

@@ -179,7 +179,7 @@ class _Pass:
         self.learn_idx = problem._learn_idx
         lo, hi = genome.bounds
         self.l_lo, self.l_hi = lo[genome.size - n_learn:], hi[genome.size - n_learn:]
-        self.params = list(self.act) + [-1 - i for i in self.learn_idx]
+        self.params = [int(i) for i in self.act] + [-1 - i for i in self.learn_idx]
         self.simulations = 0
         self.iterations = 0
         self.best: tuple[float, np.ndarray, np.ndarray] | None = None  # task, theta, learned
