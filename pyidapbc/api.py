@@ -27,7 +27,7 @@ A whole study in a notebook::
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ class Result:
 
     problem: DesignProblem
     search: SearchResult
+    settings: dict[str, Any] = field(default_factory=dict)  # what minimize() was given
 
     @property
     def front(self) -> list[Design]:
@@ -85,7 +86,13 @@ class Result:
 
         out = Path(out)
         study = study or self.problem.study or study_of(self.problem, out.name)
+        if self.settings:  # the search as it was run, not the study's (or default) settings
+            study = study.model_copy(update={"search": study.search.model_copy(
+                update=self.settings)})
         chosen = design or self.select("knee")
+        extra: dict[str, Any] = {}
+        if self.problem.task.x_star is not None:
+            extra["certificate"] = chosen.certify().to_dict()
         started = time.time()
         folder = RunFolder(out, ["pyidapbc.api.Result.save", str(out)])
         staging = folder.open(resume=False)
@@ -97,7 +104,7 @@ class Result:
                 "search": {"generations": self.search.generations,
                            "evaluations": self.search.evaluations,
                            "failures": self.search.failures, "seconds": self.search.seconds,
-                           "front_size": len(self.search.front)}})
+                           "front_size": len(self.search.front)}} | extra)
             folder.write_manifest(started)
             folder.commit()
         except BaseException:
@@ -126,7 +133,19 @@ def minimize(problem: DesignProblem, algorithm: Any = "nsga2",
         res = search(problem, algorithm, termination, population=population, seed=seed,
                      evaluator=evaluator, checkpoint=checkpoint, resume=resume,
                      callback=callback)
-    return Result(problem, res)
+    name = algorithm if isinstance(algorithm, str) else _ALGORITHM_NAMES.get(
+        type(algorithm).__name__, type(algorithm).__name__)
+    pop = population if isinstance(algorithm, str) else getattr(algorithm, "pop_size",
+                                                                 population)
+    settings = {"algorithm": name, "population": int(pop), "seed": int(seed),
+                "generations": int(res.generations)}
+    if name not in _ALGORITHM_NAMES.values():  # a pymoo algorithm a study file cannot name
+        del settings["algorithm"]
+    return Result(problem, res, settings)
+
+
+#: pymoo algorithm classes by the name a study file gives them
+_ALGORITHM_NAMES = {"NSGA2": "nsga2", "NSGA3": "nsga3", "AGEMOEA": "age", "MOEAD": "moead"}
 
 
 def load(results_dir: str | Path) -> Results:

@@ -71,7 +71,22 @@ class Certificate:
 
     @property
     def label(self) -> str:
-        return "certified" if self.certified else "NOT CERTIFIED"
+        """``certified``, ``certified, N warnings`` or ``NOT CERTIFIED``."""
+        if not self.certified:
+            return "NOT CERTIFIED"
+        n = len(self.warnings)
+        return "certified" if n == 0 else f"certified, {n} warning{'s' * (n > 1)}"
+
+    def add_robustness(self, robust: dict[str, Any]) -> None:
+        """Record the robustness runs (:func:`_robustness`); a warning names the perturbed
+        plants on which the controller failed or ended far from x*."""
+        self.robustness = robust
+        bad = robust.get("failed") or []
+        if bad:
+            self.warnings.append(
+                f"robustness: {len(bad)} of {len(robust.get('runs') or {})} runs with plant "
+                f"parameters changed by +-{100 * robust.get('relative_change', 0):g} % did not "
+                f"reach x* ({', '.join(bad)})")
 
 
 def _json(v: Any) -> Any:
@@ -183,6 +198,7 @@ def _robustness(problem: DesignProblem, x0: np.ndarray, x_star: np.ndarray, T: f
     base = plant.F(X, U)
     options = replace(problem.sim_options, time_budget=math.inf, max_steps=200_000)
     pos = task.index(task.position)
+    width = np.asarray(task.region.width, dtype=float)
     worst = 0.0
     for name, value in plant.parameters.items():
         for sign in (-1.0, 1.0):
@@ -208,10 +224,15 @@ def _robustness(problem: DesignProblem, x0: np.ndarray, x_star: np.ndarray, T: f
                 continue
             err = float(np.linalg.norm(res.x[-1] - x_star))
             out["runs"][label] = {"status": "ok", "final_error": err,
+                                  "relative_error": float(np.linalg.norm(
+                                      (res.x[-1] - x_star) / width)),
                                   "final_position_error": float(abs(res.x[-1, pos]
                                                                     - x_star[pos]))}
             worst = max(worst, err)
     out["worst_final_error"] = worst
+    # failed: did not run to the end, or ended farther from x* than a tenth of the region
+    out["failed"] = [k for k, v in out["runs"].items()
+                     if v.get("status") != "ok" or not v.get("relative_error", math.inf) <= 0.1]
     return out
 
 
@@ -265,6 +286,9 @@ def certify(problem: DesignProblem, vector: np.ndarray,
     roa = _roa(problem, x_star, x0)
     if not roa["x0_inside"]:
         warnings.append("x0 lies outside the estimated region of attraction")
+    lower = _below_minimum(problem.target.H_d(X), X, names)
+    if lower:
+        warnings.append(lower)
     T = opt.long_run * task.horizon
     res = problem.simulate(x0, T=T, n_output=int(opt.long_run * 50) + 1)
     final = float(np.linalg.norm((res.x[-1] - x_star) / region.width)) if res.ok else math.inf
@@ -276,10 +300,16 @@ def certify(problem: DesignProblem, vector: np.ndarray,
     if not final <= opt.final_tol:
         failures.append(f"the closed loop from x0 does not reach x* in {T:g} s "
                         f"(relative error {final:.3g}, status {res.status})")
-    robust: dict[str, Any] = {}
-    if opt.robustness > 0:
-        robust = _robustness(problem, x0, x_star, T, opt.robustness)
-    return Certificate(
+    if res.ok:
+        excursion = _excursion(res.x, region)
+        long_run["outside_region"] = excursion
+        if excursion:
+            warnings.append(
+                "the closed loop from x0 leaves the region where matching, R_d >= 0 and "
+                "dH_d/dt <= 0 are checked (" + "; ".join(
+                    f"{n} in [{lo:.4g}, {hi:.4g}], region [{a:.4g}, {b:.4g}]"
+                    for n, (lo, hi, a, b) in excursion.items()) + "): widen task.region")
+    cert = Certificate(
         certified=not failures, failures=failures, warnings=warnings,
         x_star=dict(zip(names, map(float, x_star), strict=True)),
         u_star=[float(v) for v in np.atleast_1d(u_star)],
@@ -287,7 +317,34 @@ def certify(problem: DesignProblem, vector: np.ndarray,
         hessian_eigenvalues=[float(v) for v in hess],
         jacobian_eigenvalues=[[float(z.real), float(z.imag)] for z in jac],
         R_d_min=R_min, matching=matching, dH_d_dt_max=float(roa["dH_d_dt_max"]),
-        roa=roa, long_run=long_run, robustness=robust)
+        roa=roa, long_run=long_run)
+    if opt.robustness > 0:
+        cert.add_robustness(_robustness(problem, x0, x_star, T, opt.robustness))
+    return cert
+
+
+def _below_minimum(H: np.ndarray, X: np.ndarray, names: list[str]) -> str:
+    """A warning when ``H[0] = H_d(x*)`` is not the least value of ``H`` on the sample ``X``
+    (``X[0] = x*``): x* is then only a local minimum on the region; else ``""``."""
+    lower = int(np.sum(H < H[0] - 1e-12 * max(1.0, abs(float(H[0])))))
+    if not lower:
+        return ""
+    i = int(np.argmin(H))
+    return (f"H_d has only a local minimum at x*: it is lower at {lower} of {len(X)} sample "
+            f"points of the region (min H_d - H_d(x*) = {float(H[i] - H[0]):.3g} at "
+            + ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, X[i], strict=True)) + ")")
+
+
+def _excursion(x: np.ndarray, region: Any) -> dict[str, tuple[float, float, float, float]]:
+    """States whose trajectory ``x`` leaves the region box: (min, max, lo, hi) each."""
+    lo, hi = np.asarray(region.lo, dtype=float), np.asarray(region.hi, dtype=float)
+    tol = 1e-9 * np.maximum(1.0, hi - lo)
+    out = {}
+    for i, n in enumerate(region.names):
+        a, b = float(np.min(x[:, i])), float(np.max(x[:, i]))
+        if a < lo[i] - tol[i] or b > hi[i] + tol[i]:
+            out[n] = (a, b, float(lo[i]), float(hi[i]))
+    return out
 
 
 def _fit(problem: DesignProblem) -> np.ndarray:

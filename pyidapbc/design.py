@@ -314,7 +314,8 @@ class Design:
         out["coefficients"] = self.coefficients
         out["x0"] = {s: float(v) for s, v in zip(self.problem.state_names, self.x0,
                                                   strict=True)}
-        out["n_terms"] = self.n_terms
+        out["n_terms"] = self.n_terms  # |c| >= prune_threshold
+        out["n_nonzero"] = len(self.coefficients)  # every coefficient the controller uses
         e = self.evaluation
         if e is not None:
             out["objectives"] = {k: num(v) for k, v in e.objectives.items()}

@@ -244,7 +244,11 @@ def _metrics(results: Results, design: Shown) -> list[str]:
     for k in results.task.get("learn_x0", {}):
         rows.append((f"learned {k}(0)", _fmt(results.summary["x0"].get(k), ".4f"),
                      str((ref.get("learned_x0") or {}).get(k, "—"))))
-    rows += [("active terms", str(sel.get("n_terms")), r("n_terms")),
+    terms = str(sel.get("n_terms"))
+    if sel.get("n_nonzero") not in (None, sel.get("n_terms")):
+        terms += (f" (>= the prune threshold; {sel['n_nonzero']} nonzero coefficients in the "
+                  "controller)")
+    rows += [("active terms", terms, r("n_terms")),
              ("J_task", _fmt(obj.get("task")), r("task"))]
     for k in ("J_mid", "J_eigen", "J_eff", "J_period", "J_reg", "J_final"):
         if met.get(k) is not None:
@@ -283,7 +287,7 @@ def _certificate(results: Results) -> list[str]:
                   "guarantee; do not use it as a certified controller:", ""]
         lines += [f"- **{reason}**" for reason in c.get("failures") or []] + [""]
     for w in c.get("warnings") or []:
-        lines += [f"Warning: {w}.", ""]
+        lines += [f"**Warning: {w}.**", ""]
     roa, run = c.get("roa") or {}, c.get("long_run") or {}
     m = c.get("matching") or {}
     jac = c.get("jacobian_eigenvalues") or []
@@ -311,10 +315,13 @@ def _certificate(results: Results) -> list[str]:
     ]
     rob = c.get("robustness") or {}
     if rob.get("runs"):
+        failed = rob.get("failed") or []
         rows.append((f"robustness: plant parameters +-{100 * rob.get('relative_change', 0):g} %",
-                     f"worst final error {_fmt(rob.get('worst_final_error'), '.3g')} over "
-                     f"{len(rob['runs'])} runs (not varied: "
-                     f"{', '.join(rob.get('skipped') or []) or 'none'})"))
+                     (f"**{len(failed)} of {len(rob['runs'])} runs did not reach x*** "
+                      f"({', '.join(failed)}); " if failed else
+                      f"all {len(rob['runs'])} runs reach x*; ")
+                     + f"worst final error {_fmt(rob.get('worst_final_error'), '.3g')} (not "
+                     f"varied: {', '.join(rob.get('skipped') or []) or 'none'})"))
     lines += _table(rows, ("check", "value"))
     if rob.get("runs"):
         lines += ["<details><summary>robustness runs</summary>", ""]

@@ -299,6 +299,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 log.info("certificate: %s%s", certificate.label,
                          "" if certificate.certified else " (" + "; ".join(certificate.failures)
                          + ")")
+                for w in certificate.warnings:
+                    log.warning("certificate warning: %s", w)
             if problem.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
                 PHASE[0] = "analysis"
                 t0 = time.perf_counter()
@@ -366,7 +368,9 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
 
 def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     """The selected design: for a task with an equilibrium, the best-ranked candidate that
-    the certificate passes on the real plant (then its robustness); else the best-ranked."""
+    the certificate passes on the real plant without warnings (x0 outside the estimated
+    region of attraction, H_d only locally minimal, the trajectory leaving the region), else
+    the best-ranked certified one (then its robustness); else the best-ranked."""
     from .design import Design
     from .search.refine import merit
 
@@ -381,8 +385,9 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     for e in [c for c in ranked if c.feasible][:4]:
         d = Design.from_evaluation(problem, e, "selected")
         cert = d.certify(options)
-        if cert.certified:
+        if cert.certified and (chosen is None or not cert.warnings):
             chosen, certificate = d, cert
+        if cert.certified and not cert.warnings:
             break
     if chosen is None:
         chosen = Design.from_evaluation(problem, ranked[0], "selected")
@@ -390,9 +395,9 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     if study.certificate.robustness > 0 and certificate is not None:
         from .certificate import _robustness
 
-        certificate.robustness = _robustness(
+        certificate.add_robustness(_robustness(
             problem, chosen.x0, problem.task.x_star,
-            study.certificate.long_run * problem.task.horizon, study.certificate.robustness)
+            study.certificate.long_run * problem.task.horizon, study.certificate.robustness))
     return chosen, certificate
 
 
@@ -526,7 +531,9 @@ def main(argv: list[str] | None = None) -> int:
     cert = summary.get("certificate")
     label = ""
     if cert is not None:
-        label = "certified" if cert["certified"] else "**NOT CERTIFIED**"
+        n = len(cert.get("warnings") or [])
+        label = "**NOT CERTIFIED**" if not cert["certified"] else \
+            "certified" if n == 0 else f"certified, {n} warning{'s' * (n > 1)} (report.md)"
     log.info("selected: task=%.4g mean_eta_sq=%.3g n_terms=%d%s; results in %s",
              sel["objectives"]["task"], sel["metrics"].get("mean_eta_sq") or float("nan"),
              sel["n_terms"], f" -- {label}" if label else "", out)

@@ -24,6 +24,7 @@ import numpy as np
 
 from .costs import TaskCost, Trajectory
 from .equilibrium import Equilibrium, Region
+from .errors import UserError
 
 __all__ = ["OrbitTask", "RegulationTask", "Requirements", "Task"]
 
@@ -133,7 +134,7 @@ class RegulationTask(Task):
                region: Mapping[str, Bounds] | None = None,
                domain: Mapping[str, Bounds] | None = None,
                learn_x0: Mapping[str, Bounds] | None = None, where: str = "x_star",
-               **weights: float) -> RegulationTask:
+               region_where: str = "region", **weights: float) -> RegulationTask:
         """A regulation task on ``plant``: ``x_star`` names some components of the
         equilibrium (the others are solved from ``g_perp f = 0``, see
         :func:`pyidapbc.equilibrium.assign_equilibrium`); the region defaults to a box
@@ -157,9 +158,15 @@ class RegulationTask(Task):
         domain = dict(domain or {})
         box = Region.around(names, guess, x, domain, region)
         eq = assign_equilibrium(plant, x_star, guess, box, where=where)
+        final = Region.around(names, eq.x, x, domain, region)
+        for n, v, a, b in zip(names, eq.x, final.lo, final.hi, strict=True):
+            if not a < v < b:
+                raise UserError(f"{region_where}.{n}: [{a:g}, {b:g}] does not contain x*: "
+                                f"{n} = {v:.6g} (H_d's strict minimum at x* is imposed and "
+                                "checked on the region: x* must lie inside it)")
         return cls(state_names=names, horizon=float(horizon), x0=tuple(x),
                    position=position or next(iter(x_star)),
-                   region=Region.around(names, eq.x, x, domain, region),
+                   region=final,
                    learn_x0=dict(learn_x0 or {}), domain=domain, equilibrium=eq, **weights)
 
 

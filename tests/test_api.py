@@ -31,6 +31,13 @@ def test_the_readme_session_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
         assert (folder / name).is_file(), name
     assert (folder / "export" / "closed_loop.ssp").is_file()
     assert (folder / "figures" / "states_10_periods.png").is_file()
+    import json
+
+    saved = json.loads((folder / "study.json").read_text())["search"]
+    assert (saved["algorithm"], saved["population"], saved["generations"], saved["seed"]) == \
+        ("nsga2", 16, 3, 0), saved  # the search as it was run, not the defaults
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["certificate"]["certified"] is True
 
 
 def test_lazy_public_names() -> None:
