@@ -54,11 +54,9 @@ class DesignRun:
 class RefineOptions:
     """Settings of :meth:`Design.refine` (the study file's ``[refine]`` table)."""
 
-    method: str = "SLSQP"  # "SLSQP" (J_task s.t. J_mc <= eps) or "L-BFGS-B" (penalty)
     eps_matching: float = 1e-10
     prune_threshold: float = 1e-4
     max_iter: int = 100
-    fd_step: float = 1e-4
 
 
 @dataclass

@@ -245,6 +245,8 @@ BAD = [
         "search.populaton",
         "did you mean 'search.population'?",
     ),
+    ("unknown-task-key", _set("task.horizn", 1.0), "task.horizn",
+     "did you mean 'task.horizon'?"),  # the path of the file, not pydantic's tagged one
     ("missing-required", _del("task.kind"), "task.kind", "missing required key"),
     ("missing-fmu", _del("plant.fmu"), "plant.fmu", "missing required key"),
     (
@@ -369,8 +371,9 @@ BAD = [
         "refine.select[1]",
         "needs 'matching'",
     ),
-    ("refine-method", _set("refine.method", "BFGS"), "refine.method", "L-BFGS-B, SLSQP"),
-    ("fd-step-range", _set("refine.fd_step", 1.0), "refine.fd_step", "(0, 1)"),
+    ("refine-method", _set("refine.method", "BFGS"), "refine.method",
+     "unknown value 'BFGS' (expected one of: SLSQP)"),
+    ("refine-lbfgs", _set("refine.method", "L-BFGS-B"), "refine.method", "expected one of: SLSQP"),
     ("section-not-table", _set("search", 3), "search", "expected a table, got 3"),
     ("bad-name", _set("name", "my study/1"), "name", "folder name"),
     ("workers-negative", _set("search.workers", -1), "search.workers", ">= 0"),

@@ -160,6 +160,12 @@ def test_negative_or_zero_mass_warns(tmp_path: Path) -> None:
         assert load_study(write(tmp_path, base_study())).warnings == ()
 
 
+def test_the_unused_finite_difference_step_warns(tmp_path: Path) -> None:
+    with pytest.warns(ConfigWarning, match=r"refine\.fd_step: no longer used"):
+        s = load_study(study_with(tmp_path, refine__fd_step=1e-4))
+    assert s.refine.fd_step == 1e-4
+
+
 @pytest.fixture(scope="module")
 def limited_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The microactuator with min/max declared: m >= 0, 0 <= q <= 1."""

@@ -102,7 +102,10 @@ def unknown_key(label: str, study: type[BaseModel], loc: tuple[int | str, ...]) 
     else:
         allowed = keys_of(study)
     guess = suggest(name, allowed)
-    prefix = "".join(f"{p}." for p in loc[:-1]) if section else ""
+    parts = [str(p) for p in loc[:-1]]
+    if section in UNIONS and len(parts) > 1:
+        del parts[1]  # the tag pydantic puts in the path is no key of the file
+    prefix = "".join(f"{p}." for p in parts)
     hint = f"did you mean '{prefix}{guess}'?" if guess else \
         "expected one of: " + ", ".join(allowed)
     return ConfigError(label, None, f"unknown key '{prefix}{name}' ({hint})")

@@ -397,15 +397,26 @@ class RefineConfig(Section):
     select: Annotated[tuple[Selection, ...], distinct(
         "strings from: " + ", ".join(SELECT), at_least=1, options=SELECT), Field(
         description="which Pareto designs to refine")] = ("best_matching", "knee")
-    method: Annotated[Literal["L-BFGS-B", "SLSQP"], OneOf(), Field(
-        description="SLSQP (constraint J_mc <= eps) or L-BFGS-B (penalty)")] = "SLSQP"
+    method: Annotated[Literal["SLSQP"], OneOf(), Field(
+        description="SLSQP in a chart of the exactly matched designs, exact gradients (the only "
+        "method: it takes the Hessian, damping and box inequalities)")] = "SLSQP"
     eps_matching: Annotated[float, Num(0.0, lo_open=True), Field(
         description="matching tolerance J_mc <= eps_matching")] = 1e-4
     prune_threshold: Annotated[float, Num(0.0), Field(
         description="|xi| below this is set to zero")] = 1e-4
     max_iter: Annotated[int, Int(1), Field(description="iterations per design")] = 100
-    fd_step: Annotated[float, Num(0.0, 1.0, lo_open=True, hi_open=True), Field(
-        description="finite-difference step on the coefficients")] = 1e-3
+    fd_step: Annotated[float | None, Field(
+        description="no longer used (the refinement's gradients are exact); accepted with a "
+        "warning")] = None
+
+    @field_validator("fd_step")
+    @classmethod
+    def _unused(cls, v: float | None, info: ValidationInfo) -> float | None:
+        if v is not None:
+            ctx_of(info).warnings.append((
+                "refine.fd_step", "no longer used (the refinement's gradients are exact, no "
+                "finite differences): remove it"))
+        return v
 
 
 class CertificateConfig(Section):

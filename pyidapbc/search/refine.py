@@ -31,7 +31,7 @@ start only if it is at least as good (:func:`merit`), judged by the ordinary eva
 
 Of ``[refine]``, ``max_iter`` (SLSQP iterations per pass), ``eps_matching`` and
 ``prune_threshold`` are used; ``method`` is always SLSQP here (the inequalities need it) and
-``fd_step`` is no longer used (no finite differences).
+``fd_step`` is no longer used (no finite differences; the study warns).
 """
 
 from __future__ import annotations
