@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 PREFIX = "pyidapbc-"
+_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def pid_alive(pid: int) -> bool:
@@ -63,8 +65,16 @@ def scratch_dir(kind: str, dir: str | Path | None = None) -> Iterator[Path]:
     """A fresh temporary folder (in ``dir``, default the system's), removed on exit."""
     root = Path(dir) if dir is not None else Path(tempfile.gettempdir())
     sweep(root)
-    path = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{kind}-{os.getpid()}-", dir=root))
+    # SIGINT/SIGTERM held back from creating the folder until its removal is armed: a
+    # signal raised in between (the handlers raise) would leave the folder behind
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
     try:
+        path = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{kind}-{os.getpid()}-", dir=root))
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        raise
+    try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
         yield path
     finally:
         shutil.rmtree(path, ignore_errors=True)

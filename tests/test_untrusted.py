@@ -515,3 +515,33 @@ def test_scratch_folders_of_killed_processes_are_swept(tmp_path):
     partial.write_text("")
     sweep_partials(tmp_path, "X.fmu")
     assert not partial.exists()
+
+
+def test_a_signal_right_after_the_scratch_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """SIGTERM between mkdtemp and the cleanup (what a loaded machine hit in a fresh-clone run
+    of test_sigterm_during_a_build_leaves_no_temporary_folder) still removes the folder."""
+    import tempfile
+
+    from pyidapbc import scratch
+
+    class Stop(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stop
+
+    real = tempfile.mkdtemp
+
+    def mkdtemp_then_signal(*args, **kwargs):
+        path = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return path
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        monkeypatch.setattr(scratch.tempfile, "mkdtemp", mkdtemp_then_signal)
+        with pytest.raises(Stop), scratch.scratch_dir("build", tmp_path):
+            time.sleep(1.0)  # not reached: the signal is delivered when the cleanup is armed
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert list(tmp_path.iterdir()) == []
