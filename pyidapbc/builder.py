@@ -131,7 +131,8 @@ def simulation_options(study: Study) -> SimulationOptions:
 
 def problem_options(study: Study) -> ProblemOptions:
     c = study.certificate
-    inner = InnerOptions(exact_tol=c.exact_tol, hessian_margin=c.hessian_margin) \
+    inner = InnerOptions(exact_tol=c.exact_tol, hessian_margin=c.hessian_margin,
+                         varpro=study.search.variable_projection) \
         if study.search.inner_least_squares else None
     return ProblemOptions(
         simulation=simulation_options(study),
@@ -144,6 +145,7 @@ def problem_options(study: Study) -> ProblemOptions:
         matching_samples=c.samples,
         sample_seed=0,
         seed_hamiltonian=study.search.seed_hamiltonian,
+        linear_seeds=study.search.linear_seeds,
     )
 
 
@@ -216,7 +218,9 @@ def study_of(problem: DesignProblem, name: str = "study") -> Any:
                    "sparsity": ("both" if "complexity" in opt.objectives else "mask")
                    if opt.masks else "complexity",
                    "inner_least_squares": inner is not None}
-        | ({"seed_hamiltonian": opt.seed_hamiltonian} if opt.seed_hamiltonian else {}),
+        | ({"variable_projection": inner.varpro} if inner is not None else {})
+        | ({"seed_hamiltonian": opt.seed_hamiltonian} if opt.seed_hamiltonian else {})
+        | ({"linear_seeds": opt.linear_seeds} if opt.linear_seeds else {}),
         "refine": {"prune_threshold": opt.prune_threshold},
         "certificate": {"samples": opt.matching_samples}
         | ({"exact_tol": inner.exact_tol, "hessian_margin": inner.hessian_margin}

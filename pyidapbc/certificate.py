@@ -266,7 +266,7 @@ def certify(problem: DesignProblem, vector: np.ndarray,
     if not roa["x0_inside"]:
         warnings.append("x0 lies outside the estimated region of attraction")
     T = opt.long_run * task.horizon
-    res = problem.simulate(x0, T=T, n_output=int(opt.long_run * 50) + 1)
+    res = _long_run(problem, x0, T, opt.long_run)
     final = float(np.linalg.norm((res.x[-1] - x_star) / region.width)) if res.ok else math.inf
     tail = res.x[res.t >= T - task.horizon] if res.ok else np.zeros((0, len(names)))
     stay = float(np.max(np.linalg.norm((tail - x_star) / region.width, axis=1))) \
@@ -288,6 +288,22 @@ def certify(problem: DesignProblem, vector: np.ndarray,
         jacobian_eigenvalues=[[float(z.real), float(z.imag)] for z in jac],
         R_d_min=R_min, matching=matching, dH_d_dt_max=float(roa["dH_d_dt_max"]),
         roa=roa, long_run=long_run, robustness=robust)
+
+
+def _long_run(problem: DesignProblem, x0: np.ndarray, T: float, factor: float) -> Any:
+    """The closed loop from ``x0`` over ``T = factor`` horizons, with ``factor`` times the
+    study's step budget and wall-clock limit (``simulation.max_steps`` is the budget of one
+    horizon: a design that converges within it must not fail the long run for lack of
+    steps)."""
+    from dataclasses import replace
+
+    from .closed_loop import ClosedLoop
+
+    o = problem.sim_options
+    options = replace(o, max_steps=int(math.ceil(o.max_steps * factor)),
+                      time_budget=o.time_budget * factor)
+    loop = ClosedLoop(problem.plant, problem.target, options)
+    return loop.simulate(x0, T, n_output=int(factor * 50) + 1)
 
 
 def _fit(problem: DesignProblem) -> np.ndarray:

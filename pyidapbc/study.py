@@ -384,6 +384,8 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
         if cert.certified:
             chosen, certificate = d, cert
             break
+        log.info("candidate task=%.4g not certified: %s", e.objectives["task"],
+                 "; ".join(cert.failures))
     if chosen is None:
         chosen = Design.from_evaluation(problem, ranked[0], "selected")
         certificate = chosen.certify(options)

@@ -362,6 +362,11 @@ class SearchConfig(Section):
     inner_least_squares: Annotated[bool, Flag(), Field(
         description="the inner problem: exact matching on the region (with the equilibrium, "
         "a minimum of H_d and R_d >= 0 for regulation) before every closed-loop run")] = True
+    variable_projection: Annotated[bool, Flag(), Field(
+        description="when the inner problem's joint solve ends unmatched, retry from the "
+        "proposal by variable projection (H_d eliminated by least squares, Levenberg-Marquardt "
+        "on the J_d/R_d coefficients): reaches the matched set from farther proposals, at "
+        "the cost of slower failed evaluations")] = False
     workers: Annotated[int, Int(0), Field(
         description="evaluation processes, 0 = all CPU cores; at most the core count unless "
         "oversubscribe")] = 1
@@ -370,6 +375,10 @@ class SearchConfig(Section):
     seed_hamiltonian: Annotated[str | None, Text(), Field(
         description="seed designs from this FMU output (e.g. the plant's energy H); needs "
         "plant.model")] = None
+    linear_seeds: Annotated[int, Int(0), Field(
+        description="regulation: seed this many designs from the linearization at x* (a "
+        "quadratic H_d with a minimum there, constant J_d and R_d >= 0 solving its matching "
+        "condition, an SDP; each for a random weighting), in place of random designs")] = 0
     require_certificate: Annotated[bool, Flag(), Default("true for regulation, false for orbit"),
                                    Field(description="exit with status 3 when no certified "
                                          "design is found")] = False

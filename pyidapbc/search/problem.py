@@ -113,6 +113,7 @@ class ProblemOptions:
     matching_samples: int = 128  # points of the region sample (besides x*)
     sample_seed: int = 0
     seed_hamiltonian: str | None = None  # a plant output to seed H_d from (e.g. "H")
+    linear_seeds: int = 0  # seeds from designs of the linearization at x* (regulation)
 
 
 class DesignProblem:
@@ -320,6 +321,9 @@ class DesignProblem:
         lo, hi = self.genome.bounds
         out = lo + (hi - lo) * rng.random((n, self.genome.size))
         seed = self.seed_design() if n else None
+        first = n // 2 if seed is not None else 0
+        linear = self.linear_seed_vectors(min(self.options.linear_seeds, n - first), rng)
+        out[first:first + len(linear)] = linear
         if seed is None:
             return out
         learned_mid = np.array([np.clip(self.x0_base[i], *self.genome.learn_bounds[k])
@@ -352,6 +356,74 @@ class DesignProblem:
             learned = learned_mid if k == 0 else out[k, self.genome.size - n_learn:]
             out[k] = self.genome.encode(theta, masks, learned)
         return out
+
+    def linearization(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, B)`` of the plant under the equilibrium input at ``x*``: ``A = d(f + g
+        u*)/dx`` by central differences through the FMU, ``B = g(x*)``."""
+        eq = getattr(self.task, "equilibrium", None)
+        assert eq is not None, "the linearization needs an assigned equilibrium"
+        xs, us = np.asarray(eq.x, dtype=float), np.asarray(eq.u, dtype=float)
+        n = xs.size
+        h = 1e-6 * np.maximum(1.0, np.abs(xs))
+        X = np.vstack([xs + np.diag(h), xs - np.diag(h), xs[None, :]])
+        f, g = self.plant.f_g(X)
+        F = f + np.einsum("nij,j->ni", g, us)
+        A = ((F[:n] - F[n:2 * n]) / (2.0 * h[:, None])).T
+        return A, g[-1]
+
+    def linear_seed_vectors(self, k: int, rng: np.random.Generator) -> np.ndarray:
+        """Up to ``k`` designs of the linearization at ``x*``
+        (:func:`pyidapbc.matching.linear_design`, each for a random weighting ``W0`` and
+        damping weight): ``H_d = (x - x*)' P (x - x*)/2`` with ``P > 0`` written in the
+        dictionary (every H_d term switched on, so the inner problem can reshape it into the
+        plant's nonlinear terms), constant ``J_d``, ``R_d`` on the constant term, balanced by the
+        scale freedom of ``f_d``.  They start the search in the family of designs whose ``H_d``
+        has a minimum at ``x*``, which the plant's own energy may not belong to (a potential
+        with a maximum there).  Empty without an equilibrium, a constant term, a dictionary
+        holding the quadratic, or when the linearization has no design."""
+        from ..matching import linear_design
+
+        names = self.library.names
+        xs = self.task.x_star
+        if k <= 0 or xs is None or "1" not in names:
+            return np.zeros((0, self.genome.size))
+        A, B = self.linearization()
+        n, T, tg = xs.size, self.target.n_terms, self.target
+        S = self.sample
+        dX = S.X - xs
+        k1 = names.index("1")
+        masks = np.zeros(tg.n_params, dtype=bool)
+        masks[tg.H_d_slice] = True
+        masks[tg.JR_slice.start + k1::T] = True
+        learned = np.array([np.clip(self.x0_base[i], *self.genome.learn_bounds[j])
+                            for j, i in enumerate(self._learn_idx)])
+        structure = self.structure
+        if structure.psd and structure.R_d_form == "full":  # zeros of L_d, not of R_d
+            structure = replace(structure, R_d_zero=frozenset())
+        free = TargetSystem(replace(self.structure, psd=False), self.library)
+        out = []
+        for _ in range(k):
+            G = rng.normal(size=(n, n))
+            W0 = G @ G.T / n + 0.1 * np.eye(n)
+            try:
+                P, J, R = linear_design(A, B, structure, W0, 10.0 ** rng.uniform(-4, -1))
+            except ValueError:
+                continue
+            y = 0.5 * np.einsum("ni,ij,nj->n", dX, P, dX)
+            c = np.linalg.lstsq(S.Phi, y, rcond=None)[0]
+            if np.linalg.norm(S.Phi @ c - y) > 1e-8 * max(float(np.linalg.norm(y)), 1e-300):
+                break  # the quadratic is not in the dictionary
+            jr = np.array([J[i, j] for i, j in free.J_d_entries]
+                          + [R[i, j] for i, j in free.R_d_entries])
+            scale = math.sqrt(max(float(np.max(np.abs(jr), initial=0.0)), 1e-300)
+                              / max(float(np.max(np.abs(c))), 1e-300))
+            theta = np.zeros(free.n_params)
+            theta[free.H_d_slice] = c * scale
+            theta[free.JR_slice.start + k1::T] = jr / scale
+            if self.structure.psd:
+                theta = _factorise(free, theta, xs)
+            out.append(self.genome.encode(theta, masks, learned))
+        return np.array(out).reshape(-1, self.genome.size)
 
     def close(self) -> None:
         self.plant.close()
