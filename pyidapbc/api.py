@@ -80,12 +80,15 @@ class Result:
         import time
 
         from . import results
-        from .builder import study_of
+        from .builder import certificate_options, study_of
         from .resultsdir import RunFolder
 
         out = Path(out)
         study = study or self.problem.study or study_of(self.problem, out.name)
         chosen = design or self.select("knee")
+        extra: dict[str, Any] = {}
+        if self.problem.task.x_star is not None:  # regulation: with the study's certificate
+            extra["certificate"] = chosen.certify(certificate_options(study)).to_dict()
         started = time.time()
         folder = RunFolder(out, ["pyidapbc.api.Result.save", str(out)])
         staging = folder.open(resume=False)
@@ -97,7 +100,7 @@ class Result:
                 "search": {"generations": self.search.generations,
                            "evaluations": self.search.evaluations,
                            "failures": self.search.failures, "seconds": self.search.seconds,
-                           "front_size": len(self.search.front)}})
+                           "front_size": len(self.search.front)}} | extra)
             folder.write_manifest(started)
             folder.commit()
         except BaseException:

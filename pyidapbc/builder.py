@@ -12,6 +12,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from .certificate import CertificateOptions
 from .closed_loop import SimulationOptions
 from .config import (
     IdentifyConfig,
@@ -127,6 +128,15 @@ def simulation_options(study: Study) -> SimulationOptions:
     s = study.simulation
     return SimulationOptions(rtol=s.rtol, atol=s.atol, max_step=s.max_step,
                              time_budget=s.time_budget, max_steps=s.max_steps)
+
+
+def certificate_options(study: Study, robustness: bool = False) -> CertificateOptions:
+    """``[certificate]`` as the certificate's options; ``robustness`` False leaves out the
+    parameter-perturbation runs (the study adds them for the selected design only)."""
+    c = study.certificate
+    return CertificateOptions(validation_samples=c.validation_samples, exact_tol=c.exact_tol,
+                              long_run=c.long_run,
+                              robustness=c.robustness if robustness else 0.0)
 
 
 def problem_options(study: Study) -> ProblemOptions:

@@ -56,7 +56,11 @@ class Plant:
                             f"({self.symbolic.state_names}/{self.symbolic.input_names})")
         self.n, self.m = len(self.state_names), len(self.input_names)
         if check:
-            self.check(self._check_points())
+            try:
+                self.check(self._check_points())
+            except BaseException:
+                self.instance.close()  # a refused plant leaves no FMU instance behind
+                raise
 
     @classmethod
     def from_fmu(cls, fmu: str | Path, region: Region | Mapping[str, Sequence[float]],
@@ -172,14 +176,18 @@ class Plant:
                 raw = self.symbolic.rhs()[i].free_symbols
                 zeros = sorted(p.name for p in self.symbolic.parameters
                                if p.symbol in raw and self.parameters.get(p.name) == 0.0)
-                why = f" (parameter {', '.join(f'{z} = 0' for z in zeros)})" if zeros else ""
+                used = sorted((p.name, self.parameters[p.name]) for p in self.symbolic.parameters
+                              if p.symbol in raw and p.name in self.parameters)
+                why = (f" (parameter {', '.join(f'{z} = 0' for z in zeros)})" if zeros else
+                       f" (parameters {', '.join(f'{k} = {v:g}' for k, v in used)})" if used
+                       else "")
                 raise UserError(f"{self.symbolic.source}: der({self.state_names[i]}) is not "
                                 f"finite with these parameters: a division by zero{why}")
 
     def check(self, X: np.ndarray, tol: float = 1e-8) -> None:
         """Raise UserError unless the FMU is control-affine at ``X`` and agrees with the source."""
-        self._check_finite(self.symbolic.substitute_parameters(self.symbolic.rhs(),
-                                                               self.parameters))
+        F_sym = self.symbolic.substitute_parameters(self.symbolic.rhs(), self.parameters)
+        self._check_finite(F_sym)  # before the FMU divides by a zero mass
         f, g = self.f_g(X)
         rng = np.random.default_rng(1)
         for u in (rng.normal(size=self.m), 10 * rng.normal(size=self.m)):
@@ -188,8 +196,6 @@ class Plant:
             if err > tol:
                 raise UserError(f"{self.fmu}: plant is not control-affine in "
                                 f"{self.input_names} (deviation {err:.2g} > {tol:g})")
-        F_sym = self.symbolic.substitute_parameters(self.symbolic.rhs(), self.parameters)
-        self._check_finite(F_sym)
         fn = sp.lambdify([list(self.symbolic.x), list(self.symbolic.u)], list(F_sym), "numpy")
         u = rng.normal(size=self.m)
         num = self.F(X, np.tile(u, (len(X), 1)))

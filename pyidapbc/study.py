@@ -126,15 +126,6 @@ def _setup_logging(out: Path) -> None:
     root.addHandler(console)
 
 
-def _certificate_options(study: Any, robustness: bool) -> Any:
-    from .certificate import CertificateOptions
-
-    c = study.certificate
-    return CertificateOptions(validation_samples=c.validation_samples, exact_tol=c.exact_tol,
-                              long_run=c.long_run,
-                              robustness=c.robustness if robustness else 0.0)
-
-
 #: The phase a run is in (named when it is interrupted).
 PHASE = ["setup"]
 
@@ -367,6 +358,7 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
 def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     """The selected design: for a task with an equilibrium, the best-ranked candidate that
     the certificate passes on the real plant (then its robustness); else the best-ranked."""
+    from .builder import certificate_options
     from .design import Design
     from .search.refine import merit
 
@@ -376,7 +368,7 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     ranked = sorted(candidates, key=lambda e: merit(e, eps))
     if problem.task.x_star is None:
         return Design.from_evaluation(problem, ranked[0], "selected"), None
-    options = _certificate_options(study, robustness=False)
+    options = certificate_options(study)
     chosen, certificate = None, None
     for e in [c for c in ranked if c.feasible][:4]:
         d = Design.from_evaluation(problem, e, "selected")
@@ -492,6 +484,8 @@ def study_from_args(args: argparse.Namespace) -> Study:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     study = study_from_args(args)
+    if args.dask:  # before any folder or log line: a bad address is the only line
+        check_dask_address(args.dask)
     workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
     out = Path(args.out) if args.out else study.output.dir
     from .resultsdir import RunFolder

@@ -40,3 +40,33 @@ def test_lazy_public_names() -> None:
         assert getattr(pyidapbc, name) is not None, name
     with pytest.raises(AttributeError):
         pyidapbc.no_such_name  # noqa: B018
+
+
+def test_certificate_options_come_from_the_builder(tmp_path: Path) -> None:
+    """``[certificate]`` becomes CertificateOptions in one place, the builder; the study
+    command and ``Result.save`` both use it (the saved summary carries the certificate)."""
+    import json
+
+    from pyidapbc import build_problem, minimize
+    from pyidapbc import study as study_cli
+    from pyidapbc.builder import certificate_options
+    from pyidapbc.config import load_study
+
+    from .test_study import small_study
+
+    study = load_study(small_study(tmp_path, generations=1)).updated(
+        {"certificate.validation_samples": 300, "certificate.long_run": 3.0,
+         "certificate.exact_tol": 1e-9, "certificate.robustness": 0.2}, {})
+    o = certificate_options(study)
+    assert (o.validation_samples, o.long_run, o.exact_tol, o.robustness) == (300, 3.0, 1e-9, 0.0)
+    assert certificate_options(study, robustness=True).robustness == 0.2
+    assert not hasattr(study_cli, "_certificate_options")
+    problem = build_problem(study)
+    try:
+        result = minimize(problem, "nsga2", ("n_gen", 1), population=8)
+        out = result.save(tmp_path / "saved", result.select("best_task"))
+    finally:
+        problem.close()
+    cert = json.loads((out / "summary.json").read_text())["certificate"]
+    assert cert["matching"]["validation_samples"] == 301  # x* and the study's 300
+    assert cert["long_run"]["horizon"] == 3.0 * problem.task.horizon

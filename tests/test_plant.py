@@ -71,3 +71,25 @@ def test_plant_from_modelica_builds_or_takes_the_fmu(tmp_path, monkeypatch):
         with Plant.from_modelica(model, ROOT / "fmus" / "MassSpringDamper.fmu") as shipped:
             np.testing.assert_allclose(built.f_g(X)[0], shipped.f_g(X)[0], rtol=1e-14)
             assert built.symbolic_f_g() == shipped.symbolic_f_g()
+
+
+@pytest.mark.parametrize(("fmu", "parameters", "words"), [
+    ("Microactuator", {"m": 0.0}, ["der(q)", "division by zero", "parameter m = 0"]),
+    ("InertiaWheelPendulum", {"I2": 0.0}, ["division by zero", "parameter I2 = 0"]),
+    # no parameter is zero, their difference is: the parameters of the term are named
+    ("InertiaWheelPendulum", {"I1": 0.1}, ["division by zero", "I1 = 0.1", "I2 = 0.1"]),
+])
+def test_check_refuses_a_zero_divisor_in_one_line(fmu, parameters, words):
+    files = ROOT / "fmus" / f"{fmu}.fmu", ROOT / "models" / f"{fmu}.mo"
+    plant = Plant(*files, parameters, check=False)
+    try:
+        with pytest.raises(UserError) as info:
+            plant.check(np.zeros((2, plant.n)))
+    finally:
+        plant.close()
+    with pytest.raises(UserError) as built:  # the constructor checks too
+        Plant(*files, parameters)
+    for message in (str(info.value), str(built.value)):
+        assert "\n" not in message
+        for w in words:
+            assert w in message, message

@@ -297,6 +297,16 @@ def test_study_errors_are_one_line_and_leave_nothing(tmp_path, edit, args, words
     assert not out.exists()
 
 
+@pytest.mark.parametrize("address", ["notanaddress", "inproc://x", "tcp://host:port"])
+def test_a_bad_dask_address_is_the_only_line(tmp_path, address):
+    study = small_study(tmp_path, generations=1)
+    out = tmp_path / "never"
+    proc = run("pyidapbc.study", str(study), "--out", str(out), "--dask", address)
+    last = assert_one_line(proc, "--dask", "not a scheduler address")
+    assert proc.stderr.strip() == last  # no progress line before it
+    assert not out.exists()
+
+
 # ====================================================================== 4. results folders
 def test_a_second_study_on_a_locked_folder_is_refused(tmp_path):
     from pyidapbc.resultsdir import RunFolder
