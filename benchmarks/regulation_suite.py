@@ -34,15 +34,12 @@ SUITE = {  # study file -> analytic design constructor in tests/reference_design
 
 def analytic_task(name: str, results_dir: Path) -> float:
     """The task cost of the analytic design, in the study's own problem."""
-    from pyidapbc.design import Design
     from pyidapbc.results import load_results
     from tests import reference_designs
 
     ref = getattr(reference_designs, SUITE[name][1])()
     with load_results(results_dir) as results:
-        problem = results.problem
-        d = Design(problem, ref.target.theta, ref.target.masks, ref.x0, "analytic")
-        return float(d.evaluate().objectives["task"])
+        return reference_designs.task_in_problem(ref, results.problem)
 
 
 def hold(results_dir: Path, factor: float = 10.0, step: float = 1e-3) -> dict[str, float]:

@@ -99,7 +99,8 @@ def _regulation(study: Study, plant: Plant) -> Task:
     return RegulationTask.create(
         plant, horizon=t.horizon, x0=dict(zip(names, t.x0_vector(names), strict=True)),
         x_star=t.x_star, position=t.position, region=t.region, domain=t.domain,
-        learn_x0=t.learn_x0, where=_where(study, key), **t.weights)
+        learn_x0=t.learn_x0, final_states=tuple(t.final_states), where=_where(study, key),
+        **t.weights)
 
 
 def _orbit(study: Study, plant: Plant) -> Task:

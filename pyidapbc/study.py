@@ -32,6 +32,8 @@ log = logging.getLogger("pyidapbc.study")
 
 #: Exit status when ``search.require_certificate`` is set and no design is certified.
 EXIT_NOT_CERTIFIED = 3
+#: Distinct designs the selection certifies at most (about 2 s each for 4 states).
+MAX_CERTIFIED = 8
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -274,7 +276,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                                    if k == _first_name(refined, r))}
             PHASE[0] = "certification"
             t0 = time.perf_counter()
-            selected, certificate = _choose(study, problem, candidates)
+            selected, certificate = _choose(study, problem, candidates, front)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
@@ -355,9 +357,14 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
     return refined, candidates or front[:1]
 
 
-def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
+def _choose(study: Any, problem: Any, candidates: list, front: list | None = None
+            ) -> tuple[Any, Any]:
     """The selected design: for a task with an equilibrium, the best-ranked candidate that
-    the certificate passes on the real plant (then its robustness); else the best-ranked."""
+    the certificate passes on the real plant (then its robustness); else the best-ranked.
+    The rest of ``front`` backs the candidates up: when no refined design or pick passes
+    (e.g. a refinement that sped up the task's states and left another one slow), the best
+    certified design of the front is selected; at most ``MAX_CERTIFIED`` distinct designs
+    are certified."""
     from .builder import certificate_options
     from .design import Design
     from .search.refine import merit
@@ -370,7 +377,17 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
         return Design.from_evaluation(problem, ranked[0], "selected"), None
     options = certificate_options(study)
     chosen, certificate = None, None
-    for e in [c for c in ranked if c.feasible][:4]:
+    tried: set[tuple[str, int]] = set()
+    backup = sorted((e for e in front or [] if not any(e is c for c in candidates)),
+                    key=lambda e: merit(e, eps))
+    for e in [c for c in ranked + backup if c.feasible]:
+        # the same design refined from several picks fails alike: certify it once
+        key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
+        if key in tried:
+            continue
+        if len(tried) == MAX_CERTIFIED:
+            break
+        tried.add(key)
         d = Design.from_evaluation(problem, e, "selected")
         cert = d.certify(options)
         if cert.certified:

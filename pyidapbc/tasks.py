@@ -90,6 +90,7 @@ class RegulationTask(Task):
     gamma1: float = 1.0
     alpha3: float = 1.0
     alpha_final: float = 0.0
+    final_states: tuple[str, ...] = ()  # states of J_final (default: the position)
 
     @property
     def x_star(self) -> np.ndarray | None:
@@ -106,7 +107,12 @@ class RegulationTask(Task):
             "J_eff": {"alpha3": self.alpha3},
         }
         if self.alpha_final > 0:
-            terms["J_final"] = {"q": self.position, "q_star": self.q_star,
+            final = list(self.final_states or (self.position,))
+            xs = self.x_star
+            ref = [float(xs[self.index(k)]) for k in final] if xs is not None \
+                else [self.q_star]
+            terms["J_final"] = {"q": final[0] if final == [self.position] else final,
+                                "q_star": ref[0] if final == [self.position] else ref,
                                 "alpha": self.alpha_final}
         return TaskCost(terms, gains={"J_eff": self.gamma1})
 
@@ -133,7 +139,7 @@ class RegulationTask(Task):
                region: Mapping[str, Bounds] | None = None,
                domain: Mapping[str, Bounds] | None = None,
                learn_x0: Mapping[str, Bounds] | None = None, where: str = "x_star",
-               **weights: float) -> RegulationTask:
+               final_states: tuple[str, ...] = (), **weights: float) -> RegulationTask:
         """A regulation task on ``plant``: ``x_star`` names some components of the
         equilibrium (the others are solved from ``g_perp f = 0``, see
         :func:`pyidapbc.equilibrium.assign_equilibrium`); the region defaults to a box
@@ -160,7 +166,8 @@ class RegulationTask(Task):
         return cls(state_names=names, horizon=float(horizon), x0=tuple(x),
                    position=position or next(iter(x_star)),
                    region=Region.around(names, eq.x, x, domain, region),
-                   learn_x0=dict(learn_x0 or {}), domain=domain, equilibrium=eq, **weights)
+                   learn_x0=dict(learn_x0 or {}), domain=domain, equilibrium=eq,
+                   final_states=tuple(final_states), **weights)
 
 
 @dataclass(frozen=True)

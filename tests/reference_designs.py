@@ -33,6 +33,7 @@ from pyidapbc.builder import build_library, build_structure
 from pyidapbc.config import Study, load_study
 from pyidapbc.fmu.frontend import SymbolicModel, load_model
 from pyidapbc.plant import Plant
+from pyidapbc.search.problem import DesignProblem
 from pyidapbc.target import TargetSystem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -418,6 +419,16 @@ DESIGNS: dict[str, Callable[[], ReferenceDesign]] = {
     "mass_spring_damper": mass_spring_damper,
     "inertia_wheel_pendulum": inertia_wheel_pendulum,
 }
+
+
+def task_in_problem(design: ReferenceDesign, problem: DesignProblem) -> float:
+    """J_task of ``design`` in ``problem`` (a study's own design problem, e.g. of a results
+    folder), evaluated as the search evaluates a design: the number a found design is
+    compared with (``benchmarks/regulation_suite.py``, ``tests/test_targets_slow.py``)."""
+    from pyidapbc.design import Design
+
+    d = Design(problem, design.target.theta, design.target.masks, design.x0, "analytic")
+    return float(d.evaluate().objectives["task"])
 
 
 # ============================================================================ symbolic checks

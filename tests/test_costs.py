@@ -195,3 +195,37 @@ def test_J_final_is_the_terminal_offset() -> None:
     q = 0.3 + 0.1 * np.exp(-t)
     assert J_final(t, q, 0.3, alpha=100.0) == pytest.approx(100.0 * (0.1 * np.exp(-2.0)) ** 2)
     assert J_final(t, q, q[-1]) == 0.0
+
+
+def test_regulation_final_states_put_the_whole_state_in_the_terminal_term() -> None:
+    """``task.final_states``: alpha_final sum_i (x_i(T) - x_i*)^2 over the listed states (the
+    inertia wheel pendulum's wheel must settle too); default: the position alone, as before;
+    a name that is not a state is refused in one line."""
+    from pyidapbc.builder import build_plant, build_task
+    from pyidapbc.config import load_study
+    from pyidapbc.costs import Trajectory
+    from pyidapbc.errors import ConfigError
+
+    from .conftest import ROOT
+
+    base = load_study(ROOT / "studies" / "regulation.toml")
+    assert base.task.final_states == ("q",)
+    plant = build_plant(base)
+    try:
+        costs = {}
+        for states in (None, ["q", "p", "Q"]):
+            study = base.updated({"task.alpha_final": 10.0}
+                                 | ({"task.final_states": states} if states else {}), {})
+            task = build_task(study, plant)
+            xs = task.x_star
+            t = np.linspace(0.0, task.horizon, 11)
+            x = np.tile(xs, (11, 1))
+            x[-1] += [0.01, 0.02, 0.03]  # the offset at T
+            traj = Trajectory(t, x, np.zeros((11, 1)), np.zeros((11, 3)), list(plant.state_names))
+            costs[bool(states)] = task.cost().breakdown(traj)["J_final"]
+    finally:
+        plant.close()
+    assert costs[False] == pytest.approx(10.0 * 0.01**2)
+    assert costs[True] == pytest.approx(10.0 * (0.01**2 + 0.02**2 + 0.03**2))
+    with pytest.raises(ConfigError, match="task.final_states"):
+        base.updated({"task.final_states": ["q", "nope"]}, {})

@@ -117,6 +117,10 @@ class RegulationTaskConfig(TaskBase):
     alpha3: Annotated[Weight, Field(description="scale inside J_eff")] = 1.0
     alpha_final: Annotated[Weight, Field(
         description="terminal term alpha_final (q(T) - q*)^2 (0: the paper's J_task)")] = 0.0
+    final_states: Annotated[tuple[State, ...], distinct("state names", noun="state"),
+                            Default("[<position>]"), Field(
+        description="the states of the terminal term: alpha_final sum_i (x_i(T) - x_i*)^2, "
+        "e.g. all states when the others must settle too")] = ()
 
     certificate_default: ClassVar[bool] = True
 
@@ -130,6 +134,7 @@ class RegulationTaskConfig(TaskBase):
     def _kind_defaults(cls, data: dict[str, Any], states: Sequence[str]) -> None:
         if not data.get("x_star"):
             data["x_star"] = {data["position"]: data.get("q_star")}
+        data.setdefault("final_states", [data["position"]])
 
 
 class OrbitTaskConfig(TaskBase):
