@@ -124,3 +124,25 @@ def test_variable_projection_matches_where_the_joint_solve_stalls(iwp):
     finally:
         iwp.inner_options = base
     assert exact[False] <= 2 and exact[True] >= 5, exact
+
+
+def test_iwp_quick_study_selects_a_certified_design(tmp_path):
+    """``--quick`` (8 x 2 search, short refinement) on one worker, ~30 s: the selected
+    design of the inertia wheel pendulum study is certified (exit 0 with
+    ``require_certificate``); the full study is in ``tests/test_targets_slow.py``."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "iwp"
+    proc = subprocess.run([sys.executable, "-m", "pyidapbc.study",
+                           "studies/inertia_wheel_pendulum.toml", "--quick", "--workers", "1",
+                           "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    cert = summary["certificate"]
+    assert cert["certified"], cert["failures"]
+    assert min(cert["hessian_eigenvalues"]) > 0 and cert["R_d_min"] >= -1e-10
+    assert cert["long_run"]["final_error"] <= 1e-4
+    print(f"\nIWP --quick: task {summary['selected']['objectives']['task']:.4g}")
