@@ -1,13 +1,14 @@
 """The regulation benchmark plants with known answers (issue 10, item 7).
 
-For each benchmark study, runs the default study (``python -m pyidapbc.study``, all cores)
-and prints, per plant: certified (yes/no), the task cost of the found design beside the
-analytic design's (``tests/reference_designs.py``, evaluated by the same problem), the global
-matching residual (mean and max ``||eta||^2`` on a fresh sample of the region), the time to
+For each benchmark study, runs the default study (``python -m pyidapbc.study``, all cores or
+``--workers``) and prints, per plant: certified (yes/no), the task cost of the found design
+beside the analytic design's (``tests/reference_designs.py``, evaluated by the same problem),
+the global matching residual (mean and max ``||eta||^2`` on a fresh sample of the region), the
+certificate's smallest Hessian and R_d eigenvalues and long-run error, the time to
 solution, and how far the exported controller FMU keeps the plant from ``x*`` after 10 times
 the horizon in fmpy, Ecos and libcosim (plant + controller FMUs wired by hand, step 1 ms).
 
-    python benchmarks/regulation_suite.py [--quick] [--only maglev,...] [--out DIR]
+    python benchmarks/regulation_suite.py [--quick] [--only maglev,...] [--out DIR] [--workers N]
 """
 
 from __future__ import annotations
@@ -76,13 +77,14 @@ def main() -> int:
     p.add_argument("--quick", action="store_true", help="quick studies (smoke test)")
     p.add_argument("--only", default="", help="comma-separated subset of " + ", ".join(SUITE))
     p.add_argument("--out", default=str(ROOT / "results" / "suite"))
+    p.add_argument("--workers", default="0", help="evaluation processes (0: all cores)")
     args = p.parse_args()
     names = [n for n in SUITE if not args.only or n in args.only.split(",")]
     rows = []
     for name in names:
         out = Path(args.out) / name
         cmd = [sys.executable, "-m", "pyidapbc.study", str(ROOT / "studies" / SUITE[name][0]),
-               "--out", str(out), "--workers", "0"] + (["--quick"] if args.quick else [])
+               "--out", str(out), "--workers", args.workers] + (["--quick"] if args.quick else [])
         start = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
         seconds = time.perf_counter() - start
@@ -98,17 +100,25 @@ def main() -> int:
             ref = float("nan")
             print(f"{name}: analytic design not evaluated: {exc}", file=sys.stderr)
         held = hold(out) if (out / "export" / "controller.json").is_file() else {}
+        hess = min(cert.get("hessian_eigenvalues") or [float("nan")])
+        long_run = (cert.get("long_run") or {}).get("final_error")
         rows.append((name, "yes" if cert.get("certified") else "NO",
                      s["selected"]["objectives"]["task"], ref,
-                     m.get("validation_mean"), m.get("validation_max"), seconds, held))
+                     m.get("validation_mean"), m.get("validation_max"), hess,
+                     cert.get("R_d_min"), long_run, seconds, held))
         print(f"{name}: done in {seconds:.0f} s", file=sys.stderr)
     print("| plant | certified | task (found) | task (analytic) | mean eta^2 (region) | "
-          "max eta^2 (region) | time to solution | ||x(10T) - x*|| fmpy / Ecos / libcosim |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, ok, task, ref, mean, mx, sec, held in rows:
+          "max eta^2 (region) | min eig Hess H_d(x*) | min eig R_d | long-run error | "
+          "time to solution | ||x(10T) - x*|| fmpy / Ecos / libcosim |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+
+    def num(v: float | None) -> str:
+        return "-" if v is None else f"{v:.2g}"
+
+    for name, ok, task, ref, mean, mx, hess, r_min, long_run, sec, held in rows:
         h = " / ".join(f"{held.get(e, float('nan')):.2g}" for e in ("fmpy", "ecos", "libcosim"))
-        print(f"| {name} | {ok} | {task:.4g} | {ref:.4g} | {mean:.2g} | {mx:.2g} | "
-              f"{sec:.0f} s | {h} |")
+        print(f"| {name} | {ok} | {task:.4g} | {ref:.4g} | {num(mean)} | {num(mx)} | "
+              f"{num(hess)} | {num(r_min)} | {num(long_run)} | {sec:.0f} s | {h} |")
     return 0
 
 
