@@ -884,8 +884,8 @@ def linear_design(A: FloatArray, g: FloatArray, structure: TargetStructure, W0: 
     cons += [R[i, i] == 0 for i, j in structure.R_d_zero if i == j]
     prob = cp.Problem(cp.Maximize(t - damping_weight * cp.sum_squares(F)), cons)
     try:
-        prob.solve(solver=cp.CLARABEL, warm_start=False)  # type: ignore[attr-defined]
-    except cp.error.SolverError as exc:  # type: ignore[attr-defined]
+        prob.solve(solver=cp.CLARABEL, warm_start=False)
+    except cp.error.SolverError as exc:
         raise ValueError(f"linear design: {exc}") from None
     if (prob.status not in ("optimal", "optimal_inaccurate") or W.value is None
             or t.value is None or not float(t.value) > 0):
