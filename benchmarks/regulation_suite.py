@@ -109,7 +109,7 @@ def main() -> int:
         print(f"{name}: done in {seconds:.0f} s", file=sys.stderr)
     print("| plant | certified | task (found) | task (analytic) | mean eta^2 (region) | "
           "max eta^2 (region) | min eig Hess H_d(x*) | min eig R_d | long-run error | "
-          "time to solution | ||x(10T) - x*|| fmpy / Ecos / libcosim |")
+          "time to solution | norm of x(10T) - x*, fmpy / Ecos / libcosim |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
 
     def num(v: float | None) -> str:

@@ -318,7 +318,8 @@ class DesignProblem:
         coefficients, masks on the support); a quarter with the same H_d and random constant
         interconnection and damping entries switched on (other members of the matched set:
         the inner problem solves for H_d, so the search can leave the plant's own J and R);
-        random designs otherwise."""
+        then ``options.linear_seeds`` designs of the linearization at x*
+        (:meth:`linear_seed_vectors`); random designs otherwise."""
         lo, hi = self.genome.bounds
         out = lo + (hi - lo) * rng.random((n, self.genome.size))
         seed = self.seed_design() if n else None
