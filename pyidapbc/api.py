@@ -81,7 +81,7 @@ class Result:
         import time
 
         from . import results
-        from .builder import study_of
+        from .builder import certificate_options, study_of
         from .resultsdir import RunFolder
 
         out = Path(out)
@@ -91,8 +91,8 @@ class Result:
                 update=self.settings)})
         chosen = design or self.select("knee")
         extra: dict[str, Any] = {}
-        if self.problem.task.x_star is not None:
-            extra["certificate"] = chosen.certify().to_dict()
+        if self.problem.task.x_star is not None:  # regulation: with the study's certificate
+            extra["certificate"] = chosen.certify(certificate_options(study)).to_dict()
         started = time.time()
         folder = RunFolder(out, ["pyidapbc.api.Result.save", str(out)])
         staging = folder.open(resume=False)

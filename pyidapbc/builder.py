@@ -12,6 +12,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from .certificate import CertificateOptions
 from .closed_loop import SimulationOptions
 from .config import (
     IdentifyConfig,
@@ -98,7 +99,7 @@ def _regulation(study: Study, plant: Plant) -> Task:
     return RegulationTask.create(
         plant, horizon=t.horizon, x0=dict(zip(names, t.x0_vector(names), strict=True)),
         x_star=t.x_star, position=t.position, region=t.region, domain=t.domain,
-        learn_x0=t.learn_x0, where=_where(study, key),
+        learn_x0=t.learn_x0, final_states=tuple(t.final_states), where=_where(study, key),
         region_where=_where(study, "task.region"), **t.weights)
 
 
@@ -130,9 +131,19 @@ def simulation_options(study: Study) -> SimulationOptions:
                              time_budget=s.time_budget, max_steps=s.max_steps)
 
 
+def certificate_options(study: Study, robustness: bool = False) -> CertificateOptions:
+    """``[certificate]`` as the certificate's options; ``robustness`` False leaves out the
+    parameter-perturbation runs (the study adds them for the selected design only)."""
+    c = study.certificate
+    return CertificateOptions(validation_samples=c.validation_samples, exact_tol=c.exact_tol,
+                              long_run=c.long_run,
+                              robustness=c.robustness if robustness else 0.0)
+
+
 def problem_options(study: Study) -> ProblemOptions:
     c = study.certificate
-    inner = InnerOptions(exact_tol=c.exact_tol, hessian_margin=c.hessian_margin) \
+    inner = InnerOptions(exact_tol=c.exact_tol, hessian_margin=c.hessian_margin,
+                         varpro=study.search.variable_projection) \
         if study.search.inner_least_squares else None
     return ProblemOptions(
         simulation=simulation_options(study),
@@ -145,6 +156,7 @@ def problem_options(study: Study) -> ProblemOptions:
         matching_samples=c.samples,
         sample_seed=0,
         seed_hamiltonian=study.search.seed_hamiltonian,
+        linear_seeds=study.search.linear_seeds,
     )
 
 
@@ -217,7 +229,9 @@ def study_of(problem: DesignProblem, name: str = "study") -> Any:
                    "sparsity": ("both" if "complexity" in opt.objectives else "mask")
                    if opt.masks else "complexity",
                    "inner_least_squares": inner is not None}
-        | ({"seed_hamiltonian": opt.seed_hamiltonian} if opt.seed_hamiltonian else {}),
+        | ({"variable_projection": inner.varpro} if inner is not None else {})
+        | ({"seed_hamiltonian": opt.seed_hamiltonian} if opt.seed_hamiltonian else {})
+        | ({"linear_seeds": opt.linear_seeds} if opt.linear_seeds else {}),
         "refine": {"prune_threshold": opt.prune_threshold},
         "certificate": {"samples": opt.matching_samples}
         | ({"exact_tol": inner.exact_tol, "hessian_margin": inner.hessian_margin}

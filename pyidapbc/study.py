@@ -32,6 +32,8 @@ log = logging.getLogger("pyidapbc.study")
 
 #: Exit status when ``search.require_certificate`` is set and no design is certified.
 EXIT_NOT_CERTIFIED = 3
+#: Distinct designs the selection certifies at most (about 2 s each for 4 states).
+MAX_CERTIFIED = 8
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -124,15 +126,6 @@ def _setup_logging(out: Path) -> None:
     console.setFormatter(logging.Formatter("%(message)s"))
     root.addHandler(file_handler)
     root.addHandler(console)
-
-
-def _certificate_options(study: Any, robustness: bool) -> Any:
-    from .certificate import CertificateOptions
-
-    c = study.certificate
-    return CertificateOptions(validation_samples=c.validation_samples, exact_tol=c.exact_tol,
-                              long_run=c.long_run,
-                              robustness=c.robustness if robustness else 0.0)
 
 
 #: The phase a run is in (named when it is interrupted).
@@ -283,7 +276,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                                    if k == _first_name(refined, r))}
             PHASE[0] = "certification"
             t0 = time.perf_counter()
-            selected, certificate = _choose(study, problem, candidates)
+            selected, certificate = _choose(study, problem, candidates, front)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
@@ -366,11 +359,16 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
     return refined, candidates or front[:1]
 
 
-def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
+def _choose(study: Any, problem: Any, candidates: list, front: list | None = None
+            ) -> tuple[Any, Any]:
     """The selected design: for a task with an equilibrium, the best-ranked candidate that
-    the certificate passes on the real plant without warnings (x0 outside the estimated
-    region of attraction, H_d only locally minimal, the trajectory leaving the region), else
-    the best-ranked certified one (then its robustness); else the best-ranked."""
+    the certificate passes on the real plant, preferring one without warnings (x0 outside
+    the estimated region of attraction, H_d only locally minimal, the trajectory leaving the
+    region), then its robustness; else the best-ranked.  The rest of ``front`` backs the
+    candidates up: when no refined design or pick passes (e.g. a refinement that sped up the
+    task's states and left another one slow), the best certified design of the front is
+    selected; at most ``MAX_CERTIFIED`` distinct designs are certified."""
+    from .builder import certificate_options
     from .design import Design
     from .search.refine import merit
 
@@ -380,14 +378,33 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
     ranked = sorted(candidates, key=lambda e: merit(e, eps))
     if problem.task.x_star is None:
         return Design.from_evaluation(problem, ranked[0], "selected"), None
-    options = _certificate_options(study, robustness=False)
+    options = certificate_options(study)
     chosen, certificate = None, None
-    for e in [c for c in ranked if c.feasible][:4]:
+    tried: set[tuple[str, int]] = set()
+    backup = sorted((e for e in front or [] if not any(e is c for c in candidates)),
+                    key=lambda e: merit(e, eps))
+    n_ranked = len(ranked)
+    for k, e in enumerate(ranked + backup):
+        if not e.feasible:
+            continue
+        if chosen is not None and k >= n_ranked:
+            break  # a certified candidate with warnings beats the (worse) rest of the front
+        # the same design refined from several picks fails alike: certify it once
+        key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
+        if key in tried:
+            continue
+        if len(tried) == MAX_CERTIFIED:
+            break
+        tried.add(key)
         d = Design.from_evaluation(problem, e, "selected")
         cert = d.certify(options)
-        if cert.certified and (chosen is None or not cert.warnings):
+        if not cert.certified:
+            log.info("candidate task=%.4g not certified: %s", e.objectives["task"],
+                     "; ".join(cert.failures))
+            continue
+        if chosen is None or not cert.warnings:
             chosen, certificate = d, cert
-        if cert.certified and not cert.warnings:
+        if not cert.warnings:
             break
     if chosen is None:
         chosen = Design.from_evaluation(problem, ranked[0], "selected")
@@ -495,6 +512,8 @@ def study_from_args(args: argparse.Namespace) -> Study:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     study = study_from_args(args)
+    if args.dask:  # before any folder or log line: a bad address is the only line
+        check_dask_address(args.dask)
     workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
     out = Path(args.out) if args.out else study.output.dir
     from .resultsdir import RunFolder
