@@ -355,6 +355,68 @@ def _stability(results: Results) -> list[str]:
     return lines
 
 
+def _designs(results: Results) -> list[str]:
+    """The sparsest good design beside the best-task one, and the sparse refinement's path
+    (``summary.json`` ``designs``)."""
+    d = results.summary.get("designs")
+    if not d:
+        return []
+    th = d.get("thresholds") or {}
+    lines = ["## Sparsest good design and best-task design", "",
+             "Good: mean \\|\\|eta\\|\\|^2 <= " + _fmt(th.get("eps_matching"), ".3g")
+             + ", J_task <= " + _fmt(th.get("max_task"), ".3g") + ", rho <= "
+             + _fmt(th.get("rho_max"), ".3g") + " (largest modulus of the non-trivial Floquet "
+             "multipliers at x(0)), closure <= " + _fmt(th.get("closure_max"), ".3g")
+             + ", at most " + _fmt(th.get("max_terms")) + " terms.", ""]
+    header = ("design", "terms", "J_task", "matching (region)", "mean eta^2 (trajectory)",
+              "rho", "closure")
+
+    def row(name: str, r: dict[str, Any]) -> tuple[Any, ...]:
+        return (name, _fmt(r.get("n_terms")), _fmt(r.get("task")),
+                _fmt(r.get("matching"), ".3g"), _fmt(r.get("mean_eta_sq"), ".3g"),
+                _fmt(r.get("rho")), _fmt(r.get("closure"), ".3g"))
+
+    rows = []
+    if d.get("sparsest_good"):
+        rows.append(row("sparsest good", d["sparsest_good"]))
+    elif "sparsest_good" in d:
+        rows.append(("sparsest good", "none found", "", "", "", "", ""))
+    if d.get("best_task"):
+        rows.append(row("best task (refined)", d["best_task"]))
+    lines += _table(rows, header)
+    path = d.get("sparse_path") or []
+    if path:
+        lines += ["Sparse refinement (prune, match again, refine), round by round:", ""]
+        lines += _table([row("good" if r.get("good") else "", r) for r in path], header)
+    return lines
+
+
+def _long_run(results: Results) -> list[str]:
+    """Drift over many periods: FMU in the loop (``summary.json``) and the exported SSP in a
+    co-simulation engine (``export/long_run.json``)."""
+    lr = results.summary.get("long_run") or {}
+    runs = []
+    if lr.get("fmu_loop"):
+        runs.append(("FMU in the loop (native kernel, rtol of the study)", lr["fmu_loop"]))
+    extra = results.dir / "export" / "long_run.json"
+    if extra.is_file():
+        import json
+
+        for r in json.loads(extra.read_text(encoding="utf-8")).get("cosim", []):
+            runs.append((f"exported SSP in {r.get('engine')}, h = {_fmt(r.get('step'), 'g')}", r))
+    if not runs:
+        return []
+    n = runs[0][1].get("n_periods")
+    rows = [(name, _fmt(r.get("final"), ".3g"), _fmt(r.get("per_period"), ".3g"),
+             _fmt(r.get("relative"), ".3g"), str(r.get("status", "ok"))) for name, r in runs]
+    return [f"## Drift over {n} periods", "",
+            "max_i \\|x_i(kT) - x_i(0)\\| after the last period, per period (that divided by "
+            "the number of periods), and relative: the largest \\|x_i(kT) - x_i(0)\\| / A_i "
+            "over all periods and states (A_i half the range of state i over the first "
+            "period).", "",
+            *_table(rows, ("run", "drift", "per period", "relative", "status"))]
+
+
 def _damping(results: Results, design: Shown) -> list[str]:
     lam = design.rd_min_eig
     t = design.one.t
@@ -419,6 +481,8 @@ def write_report(results: Results, design: Shown, figdir: Path | None = None) ->
     lines += _closed_forms(results, design)
     lines += _metrics(results, design)
     lines += _stability(results)
+    lines += _designs(results)
+    lines += _long_run(results)
     lines += _damping(results, design)
     lines += _figures(results, design, figdir)
     path = results.dir / "report.md"

@@ -15,6 +15,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import math
 import shlex
 import signal
 import sys
@@ -32,6 +33,10 @@ log = logging.getLogger("pyidapbc.study")
 
 #: Exit status when ``search.require_certificate`` is set and no design is certified.
 EXIT_NOT_CERTIFIED = 3
+#: periods of the long runs of a selected orbit (FMU loop and exported SSP) [issue 15]
+LONG_PERIODS = 50
+#: communication steps of the long co-simulation runs (a zero-order hold: first order in h)
+COSIM_STEPS = (1e-3, 1e-4)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -281,9 +286,17 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 "seconds": time.perf_counter() - t_refine,
                 "evaluations": sum(r.evaluations for k, r in refined.items()
                                    if k == _first_name(refined, r))}
+            sparse = None
+            if study.search.max_terms is not None and study.refine.enabled:
+                PHASE[0] = "sparse refinement"
+                t0 = time.perf_counter()
+                sparse = _sparsify(study, evaluator, problem)
+                phases["sparse"] = {"seconds": time.perf_counter() - t0,
+                                    "evaluations": sparse.evaluations if sparse else 0}
             PHASE[0] = "certification"
             t0 = time.perf_counter()
-            selected, certificate = _choose(study, problem, candidates)
+            best = sparse.best if sparse is not None else None
+            selected, certificate = _choose(study, problem, candidates, best)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
@@ -294,6 +307,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                                 "iterations": r.iterations, "evaluations": r.evaluations,
                                 "improved": r.improved} for k, r in refined.items()},
             }
+            extra["designs"] = _designs(study, problem, refined, candidates, sparse)
             if certificate is not None:
                 extra["certificate"] = certificate.to_dict()
                 log.info("certificate: %s%s", certificate.label,
@@ -304,6 +318,13 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 t0 = time.perf_counter()
                 a = selected.analyze()
                 extra["analysis"] = a
+                from .analysis import long_run
+
+                extra["long_run"] = {"fmu_loop": long_run(problem, selected.vector_unclipped(),
+                                                          LONG_PERIODS)}
+                log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in the "
+                         "FMU loop", LONG_PERIODS, extra["long_run"]["fmu_loop"]["final"] or
+                         math.nan, extra["long_run"]["fmu_loop"]["relative"] or math.nan)
                 phases["analysis"] = {"seconds": time.perf_counter() - t0}
                 log.info("analysis: multipliers %s (%s); corrected orbit T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],
@@ -351,7 +372,8 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
                 continue
             seen[i] = name
             t0 = time.perf_counter()
-            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name)
+            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name,
+                       rho_max=getattr(study.task, "rho_max", None))
             refined[name] = r
             log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
                      "(%d iterations, %d evaluations, %.1fs)", name,
@@ -364,9 +386,77 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
     return refined, candidates or front[:1]
 
 
-def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
-    """The selected design: for a task with an equilibrium, the best-ranked candidate that
-    the certificate passes on the real plant (then its robustness); else the best-ranked."""
+def _thresholds(study: Any) -> Any:
+    from .search.refine import Thresholds
+
+    return Thresholds(study.refine.eps_matching, getattr(study.task, "rho_max", None),
+                      getattr(study.task, "closure_max", None), study.search.max_terms,
+                      study.refine.max_task)
+
+
+def _sparsify(study: Any, evaluator: Any, problem: Any) -> Any:
+    """The sparse refinement (``search.max_terms``) from the seed design of the dictionary
+    (``search.seed_hamiltonian``); None without a seed."""
+    import numpy as np
+
+    from .search.refine import sparsify
+
+    seeds = problem.seed_vectors(2, np.random.default_rng(study.search.seed))
+    if problem.seed_design() is None:
+        log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
+        return None
+    th = _thresholds(study)
+    start = problem.evaluate(seeds[0], stability=th.rho_max is not None)
+    bar = Progress("sparse", 1, unit="design")
+    r = sparsify(evaluator, start, study.refine, th, progress=bar.note, label="sparse",
+                 max_iter=study.refine.sparse_iter)
+    bar.step(1, "done")
+    bar.close()
+    for e in r.path:
+        log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
+                 e.objectives["complexity"], e.objectives["task"], e.objectives["matching"],
+                 e.metrics.get("rho", float("nan")), e.metrics.get("closure", float("nan")),
+                 " (good)" if th.meets(e) else "")
+    return r
+
+
+def _design_row(e: Any) -> dict[str, Any]:
+    def num(v: Any) -> float | None:
+        return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+    return {"n_terms": int(e.objectives["complexity"]), "task": num(e.objectives["task"]),
+            "matching": num(e.objectives["matching"]),
+            "mean_eta_sq": num(e.metrics.get("mean_eta_sq")), "rho": num(e.metrics.get("rho")),
+            "closure": num(e.metrics.get("closure")), "status": e.status}
+
+
+def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: Any) -> dict:
+    """``summary.json`` ``designs``: the sparsest good design (the sparse refinement's), the
+    best-task design among the refined candidates (with its rho), and the sparse path."""
+    from .search.refine import merit
+
+    th = _thresholds(study)
+    out: dict[str, Any] = {"thresholds": {"eps_matching": th.eps_matching, "rho_max": th.rho_max,
+                                          "closure_max": th.closure_max,
+                                          "max_terms": th.max_terms, "max_task": th.max_task}}
+    ok = [e for e in candidates if merit(e, th.eps_matching)[0] == 0]
+    if ok:
+        best = min(ok, key=lambda e: e.objectives["task"])
+        if th.rho_max is not None and "rho" not in best.metrics:
+            best = problem.evaluate(best.vector, inner=False, stability=True)
+        out["best_task"] = _design_row(best)
+    if sparse is not None:
+        out["sparsest_good"] = _design_row(sparse.best) if sparse.best is not None else None
+        out["sparse_path"] = [_design_row(e) | {"good": th.meets(e)} for e in sparse.path]
+    return out
+
+
+def _choose(study: Any, problem: Any, candidates: list,
+            sparse_best: Any = None) -> tuple[Any, Any]:
+    """The selected design: the sparsest good design of the sparse refinement when there is
+    one (``search.max_terms``); else, for a task with an equilibrium, the best-ranked
+    candidate that the certificate passes on the real plant (then its robustness); else the
+    best-ranked."""
     from .design import Design
     from .search.refine import merit
 
@@ -374,6 +464,8 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
         raise UserError(f"{study.path}: the search produced no design")
     eps = study.refine.eps_matching
     ranked = sorted(candidates, key=lambda e: merit(e, eps))
+    if sparse_best is not None:
+        ranked = [sparse_best] + ranked
     if problem.task.x_star is None:
         return Design.from_evaluation(problem, ranked[0], "selected"), None
     options = _certificate_options(study, robustness=False)
@@ -442,6 +534,29 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     finally:
         phases["exports"] = {"seconds": time.perf_counter() - t0}
     log.info("controller FMU and SSP in %s", final / ssp.parent.name)
+    fmu_loop = (results.summary.get("long_run") or {}).get("fmu_loop")
+    if fmu_loop is None:
+        return
+    t0 = time.perf_counter()
+    try:  # the exported SSP over the long horizon in Ecos, at two communication steps
+        from .analysis import cosim_drift
+
+        problem = selected.problem
+        amp = [fmu_loop["amplitude"][k] for k in problem.state_names]
+        runs = cosim_drift(ssp, selected.x0, amp, problem.state_names,
+                           float(problem.task.horizon), LONG_PERIODS, COSIM_STEPS)
+        (out / "export" / "long_run.json").write_text(json.dumps(
+            {"fmu_loop": fmu_loop, "cosim": runs}, indent=1, allow_nan=False) + "\n",
+            encoding="utf-8")
+        for r in runs:
+            log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in %s at "
+                     "h = %g (%.1fs)", LONG_PERIODS, r["final"] or math.nan,
+                     r["relative"] or math.nan, r["engine"], r["step"], r["seconds"])
+        write_report(results, view)
+    except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
+        log.warning("long co-simulation run not done: %s", exc)
+    finally:
+        phases["long_cosim"] = {"seconds": time.perf_counter() - t0}
 
 
 def _resume_command(args: argparse.Namespace, out: Path, resume: bool = True) -> str:

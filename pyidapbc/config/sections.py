@@ -370,6 +370,12 @@ class SearchConfig(Section):
     seed_hamiltonian: Annotated[str | None, Text(), Field(
         description="seed designs from this FMU output (e.g. the plant's energy H); needs "
         "plant.model")] = None
+    max_terms: Annotated[int | None, Int(1), Field(
+        description="the largest number of active terms a selected design may have: the "
+        "sparse refinement (sequentially thresholded, from the seed design) aims at the fewest "
+        "terms meeting the thresholds (refine.eps_matching, refine.max_task, task.rho_max, "
+        "task.closure_max) and the selection takes the sparsest such design; unset: no "
+        "sparse refinement")] = None
     require_certificate: Annotated[bool, Flag(), Default("true for regulation, false for orbit"),
                                    Field(description="exit with status 3 when no certified "
                                          "design is found")] = False
@@ -404,6 +410,12 @@ class RefineConfig(Section):
     prune_threshold: Annotated[float, Num(0.0), Field(
         description="|xi| below this is set to zero")] = 1e-4
     max_iter: Annotated[int, Int(1), Field(description="iterations per design")] = 100
+    max_task: Annotated[float | None, Num(0.0, lo_open=True), Field(
+        description="a good design of the sparse refinement has J_task <= max_task; unset: "
+        "any")] = None
+    sparse_iter: Annotated[int, Int(1), Field(
+        description="SLSQP iterations per pass of the sparse refinement (each pruning round "
+        "has one or two passes)")] = 40
     fd_step: Annotated[float, Num(0.0, 1.0, lo_open=True, hi_open=True), Field(
         description="finite-difference step on the coefficients")] = 1e-3
 

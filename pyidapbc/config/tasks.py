@@ -155,6 +155,14 @@ class OrbitTaskConfig(TaskBase):
     gamma1: Annotated[Weight, Field(description="gain of J_eigen")] = 1.0
     gamma2: Annotated[Weight, Field(description="gain of J_eff")] = 1.0
     gamma3: Annotated[Weight, Field(description="gain of J_period")] = 1.0
+    rho_max: Annotated[float | None, Num(0.0, lo_open=True), Field(
+        description="orbital stability: the spectral radius of the non-trivial Floquet "
+        "multipliers (monodromy over T at x0, the trivial one found by alignment with the "
+        "flow) must be <= rho_max in the refinement and for the selected design; unset: not "
+        "required")] = None
+    closure_max: Annotated[float | None, Num(0.0, lo_open=True), Field(
+        description="a good orbit closes: ||x(T) - x0|| <= closure_max (a constraint of the "
+        "sparse refinement); unset: not required")] = None
 
     @classmethod
     def _kind_defaults(cls, data: dict[str, Any], states: Sequence[str]) -> None:

@@ -32,6 +32,7 @@ import numpy as np
 from ..closed_loop import ClosedLoop, ClosedLoopResult, SimulationOptions
 from ..costs import J_mc, Trajectory
 from ..dictionary import Library
+from ..fmu.instance import FMIError
 from ..matching import InnerOptions, InnerResult, MatchingSample, project
 from ..plant import Plant
 from ..target import TargetStructure, TargetSystem
@@ -40,6 +41,22 @@ from ..tasks import Task
 PENALTY = 1e6
 MATCHING_FLOOR = 1e-30  # log10 floor of the matching objective
 FAILED_VIOLATION = 100.0  # constraint violation of a design whose inner problem failed
+
+
+def floquet_radius(M: np.ndarray, flow: np.ndarray) -> float:
+    """Largest modulus of the non-trivial Floquet multipliers of the monodromy ``M``: the
+    eigenvalues of ``M`` without the trivial one, whose eigenvector is the most aligned with
+    the flow ``F(x0)`` (the rule of :func:`pyidapbc.analysis.floquet`).  NaN when ``M`` or
+    the flow is not finite or the flow is zero."""
+    M = np.asarray(M, dtype=float)
+    F = np.asarray(flow, dtype=float).ravel()
+    norm = float(np.linalg.norm(F))
+    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(F)) and norm > 0.0):
+        return math.nan
+    mu, V = np.linalg.eig(M)
+    cos = np.abs(V.conj().T @ F) / (np.linalg.norm(V, axis=0) * norm)
+    rest = np.delete(np.abs(mu), int(np.argmax(cos)))
+    return float(np.max(rest)) if rest.size else math.nan
 
 
 @dataclass(frozen=True)
@@ -192,13 +209,33 @@ class DesignProblem:
             return None
         return project(self.target, self.sample, self.inner_options)
 
-    def evaluate(self, v: np.ndarray, inner: bool | None = None) -> Evaluation:
+    def evaluate(self, v: np.ndarray, inner: bool | None = None,
+                 stability: bool = False) -> Evaluation:
         """Objectives of the decision vector ``v`` (never raises for a bad design);
-        ``inner=False`` skips the inner problem (``v`` is already a solution of it)."""
+        ``inner=False`` skips the inner problem (``v`` is already a solution of it);
+        ``stability=True`` adds ``metrics["rho"]`` (:meth:`stability`, one more run)."""
         start = time.perf_counter()
         e = self._evaluate(np.asarray(v, dtype=float), inner)
+        if stability and not e.failed:
+            self.set_design(e.vector)
+            e.metrics["rho"] = self.stability(self.x0(self.genome.decode(e.vector)[2]))
         e.metrics["wall"] = time.perf_counter() - start
         return e
+
+    def stability(self, x0: np.ndarray) -> float:
+        """The spectral radius ``rho`` of the non-trivial Floquet multipliers of the current
+        design's closed loop from ``x0`` over the task horizon [section 4.2.1]: the
+        monodromy ``Phi(T)`` from one closed-loop run with the state-transition matrix as
+        forward sensitivities (:meth:`ClosedLoop.monodromy`), the trivial multiplier
+        identified by alignment with the flow ``F(x0)``.  NaN when the run fails."""
+        try:
+            res = self.loop.monodromy(x0, self.task.horizon, n_output=2)
+            if not res.ok or res.S is None:
+                return math.nan
+            flow = self.loop.evaluate(np.asarray(x0, dtype=float))[0]
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError, FMIError):
+            return math.nan
+        return floquet_radius(res.S[-1], flow)
 
     def _evaluate(self, v: np.ndarray, inner: bool | None) -> Evaluation:
         x0 = self.set_design(v)

@@ -55,6 +55,14 @@ log = logging.getLogger("pyidapbc.refine")
 #: R_d >= DAMPING_FLOOR on the sample: SLSQP's tolerance must not leave R_d at -1e-17, which
 #: the design's check counts as a violation
 DAMPING_FLOOR = 1e-9
+#: rho of a design whose monodromy run failed (far outside any rho_max)
+RHO_FAILED = 10.0
+#: forward-difference step of rho in the chart coordinates (coefficient units); the
+#: monodromy is accurate to ~rtol, so the gradient to ~rtol / step
+RHO_FD_STEP = 1e-5
+#: the stability constraint is imposed in passes over at most this many active coefficients
+#: (its gradient costs one monodromy run per chart coordinate)
+RHO_MAX_ACTIVE = 40
 
 FloatArray = np.ndarray
 Progress = Callable[[dict], None]
@@ -167,8 +175,12 @@ class _Pass:
     """One refinement pass: SLSQP in charts of the matched set, exact gradients."""
 
     def __init__(self, problem: DesignProblem, v0: np.ndarray, config: Any,
-                 progress: Progress | None, label: str) -> None:
+                 progress: Progress | None, label: str, rho_max: float | None = None,
+                 max_iter: int | None = None, closure_max: float | None = None) -> None:
         self.problem, self.config, self.progress, self.label = problem, config, progress, label
+        self.rho_max, self.closure_max = rho_max, closure_max
+        self.max_iter = int(max_iter if max_iter is not None else config.max_iter)
+        self._rho_cache: dict[bytes, float] = {}
         genome = problem.genome
         theta, masks, learned = genome.decode(v0)
         self.masks = masks
@@ -183,7 +195,7 @@ class _Pass:
         self.simulations = 0
         self.iterations = 0
         self.best: tuple[float, np.ndarray, np.ndarray] | None = None  # task, theta, learned
-        self.cache: dict[bytes, tuple[float, FloatArray]] = {}
+        self.cache: dict[bytes, tuple[float, FloatArray, float, FloatArray]] = {}
         self.started = time.perf_counter()
         self.last_log = self.started
         opt = problem.inner_options
@@ -198,14 +210,21 @@ class _Pass:
         return z[:chart.dim], z[chart.dim:]
 
     def _evaluate(self, z: FloatArray, chart: _Chart) -> tuple[float, FloatArray]:
+        return self._run(z, chart)[:2]
+
+    def _run(self, z: FloatArray, chart: _Chart) -> tuple[float, FloatArray, float, FloatArray]:
+        """``(J_task, its gradient, closure^2, its gradient)`` at ``z``, from one closed-loop
+        run with forward sensitivities (``closure = ||x(T) - x0||``: ``S(T)`` minus the
+        identity in the learned components)."""
         key = z.tobytes()
         if key in self.cache:
             return self.cache[key]
         w, learned = self._split(z, chart)
         x, D = chart.point(w)
-        out: tuple[float, FloatArray]
+        out: tuple[float, FloatArray, float, FloatArray]
+        fail = (PENALTY, np.zeros_like(z), PENALTY, np.zeros_like(z))
         if x is None or D is None:
-            out = (PENALTY, np.zeros_like(z))
+            out = fail
             self._misses += 1
         else:
             p = self.problem
@@ -214,20 +233,85 @@ class _Pass:
             p.target.theta = theta
             p.target.masks = self.masks
             x0 = p.x0(learned)
-            value, grad, _ = p.task_gradient(x0, self.params)
+            value, grad, res = p.task_gradient(x0, self.params)
             self.simulations += 1
-            if not math.isfinite(value):
-                out = (PENALTY, np.zeros_like(z))
+            if not math.isfinite(value) or res.S is None:
+                out = fail
             else:
                 k = self.act.size
-                out = (value, np.concatenate([grad[:k] @ D, grad[k:]]))
-                if self._feasible(theta) and (self.best is None or value < self.best[0]):
+                r = res.x[-1] - x0
+                dr = res.S[-1].copy()  # (n, P)
+                for j, i in enumerate(self.learn_idx):
+                    dr[i, k + j] -= 1.0
+                g_cl = 2.0 * (r @ dr)
+                out = (value, np.concatenate([grad[:k] @ D, grad[k:]]), float(r @ r),
+                       np.concatenate([g_cl[:k] @ D, g_cl[k:]]))
+                if self._feasible(theta) and (self.best is None or value < self.best[0]) \
+                        and self._closed(float(r @ r)) and self._stable(x, learned):
                     self.best = (value, theta, learned.copy())
         self.cache[key] = out
         return out
 
+    def _closed(self, closure_sq: float) -> bool:
+        return self.closure_max is None or closure_sq <= self.closure_max ** 2
+
+    def _closure_constraint(self, chart: _Chart) -> dict:
+        """``1 - closure^2 / closure_max^2 >= 0``, exact gradient from the task's run."""
+        assert self.closure_max is not None
+        c2 = self.closure_max ** 2
+        return {"type": "ineq", "fun": lambda z: 1.0 - self._run(z, chart)[2] / c2,
+                "jac": lambda z: -self._run(z, chart)[3] / c2}
+
     def _feasible(self, theta: FloatArray) -> bool:
         return all(v >= -1e-9 for v in self._inequalities(theta)[0])
+
+    # -- orbital stability: rho <= rho_max (issue 15) ----------------------------------------
+    def _rho(self, xa: FloatArray, learned: FloatArray) -> float:
+        """``rho`` (:meth:`DesignProblem.stability`) of the design with active coefficients
+        ``xa``; a failed run counts as ``RHO_FAILED``."""
+        key = xa.tobytes() + learned.tobytes()
+        if key not in self._rho_cache:
+            p = self.problem
+            theta = self.theta.copy()
+            theta[self.act] = xa
+            p.target.theta = theta
+            p.target.masks = self.masks
+            rho = p.stability(p.x0(learned))
+            self.simulations += 1
+            self._rho_cache[key] = rho if math.isfinite(rho) else RHO_FAILED
+        return self._rho_cache[key]
+
+    def _stable(self, xa: FloatArray, learned: FloatArray) -> bool:
+        return self.rho_max is None or self._rho(xa, learned) <= self.rho_max
+
+    def _stability_constraint(self, chart: _Chart) -> dict:
+        """``rho_max - rho >= 0`` with a forward-difference gradient in the chart (the
+        chart's linearisation ``theta + h dtheta/dw``; one monodromy run per coordinate)."""
+        assert self.rho_max is not None
+        rho_max = self.rho_max
+
+        def fun(z: FloatArray) -> float:
+            w, learned = self._split(z, chart)
+            x, _ = chart.point(w)
+            return rho_max - (RHO_FAILED if x is None else self._rho(x, learned))
+
+        def jac(z: FloatArray) -> FloatArray:
+            w, learned = self._split(z, chart)
+            x, D = chart.point(w)
+            out = np.zeros(z.size)
+            if x is None or D is None:
+                return out
+            r0 = self._rho(x, learned)
+            h = RHO_FD_STEP
+            for j in range(chart.dim):
+                out[j] = -(self._rho(x + h * D[:, j], learned) - r0) / h
+            for i in range(learned.size):
+                lp = learned.copy()
+                lp[i] += h
+                out[chart.dim + i] = -(self._rho(x, lp) - r0) / h
+            return out
+
+        return {"type": "ineq", "fun": fun, "jac": jac}
 
     # -- inequality constraints and their gradients in theta (active coordinates) -----------
     def _inequalities(self, theta: FloatArray) -> tuple[list[float], list[FloatArray]]:
@@ -316,13 +400,12 @@ class _Pass:
     # -- the pass --------------------------------------------------------------------------
     def run(self) -> tuple[np.ndarray, np.ndarray]:
         """Returns the best feasible design seen (theta, learned x0 components)."""
-        cfg = self.config
         self._n_ineq = len(self._inequalities(self.theta)[0])
         theta = self.theta.copy()
         learned = self.learned.copy()
         scale = max(1.0, float(np.max(np.abs(theta[self.act]), initial=0.0)))
         self.radius = 0.3 * scale
-        while self.iterations < cfg.max_iter:
+        while self.iterations < self.max_iter:
             chart = _Chart(self.problem, self.act, theta)
             self.theta = theta
             if chart.dim == 0 and not len(learned):
@@ -334,10 +417,15 @@ class _Pass:
             fun = lambda z, chart=chart: self._evaluate(z, chart)[0]  # noqa: E731
             jac = lambda z, chart=chart: self._evaluate(z, chart)[1]  # noqa: E731
             kwargs: dict = {"bounds": bounds,
-                            "options": {"maxiter": cfg.max_iter - self.iterations,
+                            "options": {"maxiter": self.max_iter - self.iterations,
                                         "ftol": 1e-10}}
-            if self._n_ineq:
-                kwargs["constraints"] = [self._constraints(chart)]
+            constraints = [self._constraints(chart)] if self._n_ineq else []
+            if self.rho_max is not None:
+                constraints.append(self._stability_constraint(chart))
+            if self.closure_max is not None:
+                constraints.append(self._closure_constraint(chart))
+            if constraints:
+                kwargs["constraints"] = constraints
             before = self.best[0] if self.best is not None else math.inf
             start_iterations = self.iterations
             res = minimize(fun, z0, jac=jac, method="SLSQP", callback=self._callback,
@@ -371,26 +459,34 @@ class _Pass:
             self.last_log = now
             log.info("refine %s: task %.6g after %d iterations, %d simulations (%.0fs)",
                      self.label, task, self.iterations, self.simulations, now - self.started)
-        if self.iterations >= self.config.max_iter:
+        if self.iterations >= self.max_iter:
             raise StopIteration
 
 
 def _pass(evaluator: Evaluator, v0: np.ndarray, config: Any,
-          progress: Progress | None, label: str) -> tuple[Evaluation, int, int]:
+          progress: Progress | None, label: str, rho_max: float | None = None,
+          max_iter: int | None = None, closure_max: float | None = None
+          ) -> tuple[Evaluation, int, int]:
     problem = evaluator.local
-    run = _Pass(problem, v0, config, progress, label)
+    n_active = int(np.count_nonzero(problem.genome.decode(v0)[1]))
+    rho = rho_max if n_active <= RHO_MAX_ACTIVE else None
+    run = _Pass(problem, v0, config, progress, label, rho, max_iter, closure_max)
     theta, learned = run.run()
     genome = problem.genome
     v = genome.encode(theta, run.masks, learned)
-    result = problem.evaluate(v, inner=False)  # judged like every design: one more run
+    # judged like every design: one more run (and the monodromy when stability counts)
+    result = problem.evaluate(v, inner=False, stability=rho_max is not None)
     return result, run.iterations, run.simulations + 1
 
 
 def refine(evaluator: Evaluator, start: Evaluation, config: Any,
-           progress: Progress | None = None, label: str = "design") -> Refined:
+           progress: Progress | None = None, label: str = "design",
+           rho_max: float | None = None) -> Refined:
     """Refine one design (its decision vector is ``start.vector``), then prune and refine
     again.  ``progress(row)`` is called after every SLSQP iteration with the design label,
-    plant simulations so far, the best task value and the elapsed seconds."""
+    plant simulations so far, the best task value and the elapsed seconds.  ``rho_max``:
+    the stability constraint ``rho <= rho_max`` in passes over at most
+    :data:`RHO_MAX_ACTIVE` active coefficients, and ``metrics["rho"]`` of the result."""
     problem = evaluator.local
     genome = problem.genome
     best, iterations, n_sims = start, 0, 0
@@ -418,9 +514,151 @@ def refine(evaluator: Evaluator, start: Evaluation, config: Any,
                 v0 = best.vector
         if not np.any(genome.decode(v0)[1]):
             continue
-        candidate, nit, ns = _pass(evaluator, v0, config, progress, label)
+        candidate, nit, ns = _pass(evaluator, v0, config, progress, label, rho_max)
         iterations += nit
         n_sims += ns
         if merit(candidate, eps) <= merit(best, eps):
             best = candidate
     return Refined(start, best, iterations, n_sims, merit(best, eps) < merit(start, eps))
+
+
+# ================================================================ sparse and stable (issue 15)
+@dataclass(frozen=True)
+class Thresholds:
+    """What a *good* design meets: matching ``J_mc <= eps_matching``, the task's
+    requirements and ``J_task <= max_task``, ``rho <= rho_max`` (orbital stability),
+    ``closure <= closure_max`` and at most ``max_terms`` active terms (None: not
+    required)."""
+
+    eps_matching: float
+    rho_max: float | None = None
+    closure_max: float | None = None
+    max_terms: int | None = None
+    max_task: float | None = None
+
+    def meets(self, e: Evaluation, terms: bool = True) -> bool:
+        if not e.feasible or not e.objectives["matching"] <= self.eps_matching:
+            return False
+        if self.max_task is not None and not e.objectives["task"] <= self.max_task:
+            return False
+        if self.rho_max is not None and not e.metrics.get("rho", math.nan) <= self.rho_max:
+            return False
+        if self.closure_max is not None and \
+                not e.metrics.get("closure", math.nan) <= self.closure_max:
+            return False
+        return not (terms and self.max_terms is not None
+                    and e.objectives["complexity"] > self.max_terms)
+
+
+@dataclass
+class Sparsified:
+    """The path of :func:`sparsify`: every refined design, fewest terms last; ``best`` the
+    sparsest one meeting the thresholds (by task among equally sparse), else None."""
+
+    path: list[Evaluation]
+    best: Evaluation | None
+    iterations: int
+    evaluations: int
+
+
+def free_terms(problem: DesignProblem, theta: FloatArray, masks: np.ndarray) -> np.ndarray:
+    """The coefficients that the matching rows do not see at the design ``theta``: zero
+    columns of the matching Jacobian on the region sample (with every coefficient active).
+    Switching them on keeps the design matched to first order, so they widen the matched set
+    the refinement moves in (for the microactuator: the charge-only terms of ``H_d`` while
+    ``J_d`` couples no position to the charge, and every ``R_d`` term of the actuated row)."""
+    tgt = problem.target
+    everything = np.arange(tgt.n_params)
+    chart_all = _Assembly(tgt, problem.sample, everything[everything < tgt.n_terms],
+                          everything[everything >= tgt.n_terms] - tgt.n_terms)
+    th = np.where(masks, theta, 0.0)
+    JH, JJ = chart_all.jacobian(th[:tgt.n_terms], th[tgt.n_terms:])
+    C = np.hstack([JH, JJ])
+    scale = max(float(np.max(np.abs(C), initial=0.0)), 1e-300)
+    return np.max(np.abs(C), axis=0) <= 1e-12 * scale
+
+
+def term_scores(problem: DesignProblem, theta: FloatArray) -> FloatArray:
+    """How much each coefficient contributes on the region sample: ``|xi_k|`` times the RMS
+    of its feature (of the feature's gradient for ``H_d``, which enters through
+    ``grad H_d``)."""
+    S = problem.sample
+    tgt = problem.target
+    T = tgt.n_terms
+    grad_rms = np.sqrt(np.mean(np.sum(S.dPhi ** 2, axis=2), axis=0))
+    feat_rms = np.sqrt(np.mean(S.Phi ** 2, axis=0))
+    blocks = tgt.n_params // T
+    scale = np.concatenate([grad_rms] + [feat_rms] * (blocks - 1))
+    return np.abs(theta) * scale
+
+
+def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: Thresholds,
+             progress: Progress | None = None, label: str = "sparse", grow: bool = True,
+             max_rounds: int = 40, max_iter: int | None = None) -> Sparsified:
+    """Fewest terms meeting ``thresholds``, by sequentially thresholded refinement (STLSQ
+    with the closed loop in it): refine (SLSQP on the matched set with ``rho <= rho_max``),
+    then remove the weakest terms (:func:`term_scores`; half the excess over
+    ``max_terms`` at a time, then one by one), match the pruned design again by the inner
+    problem, and refine again; a removal that loses the matching is retried on the next
+    weakest single term, up to the strongest.  ``grow``: first switch on the
+    :func:`free_terms` of the start."""
+    problem = evaluator.local
+    genome = problem.genome
+    eps = config.eps_matching
+    thr = config.prune_threshold
+    theta, masks, learned = genome.decode(start.vector)
+    if grow:
+        masks = masks | free_terms(problem, theta, masks)
+        theta = np.where(masks, theta, 0.0)
+    v = genome.encode(theta, masks, learned)
+    path: list[Evaluation] = []
+    iterations = evaluations = 0
+    it_cap = max_iter if max_iter is not None else config.max_iter
+    for _ in range(max_rounds):
+        # a pass on the task (and rho), then one with the closure constraint when the orbit
+        # does not close (SLSQP seldom finds that feasible set from a far start; when it
+        # finds none, the pass returns its start)
+        e, nit, ns = _pass(evaluator, v, config, progress, label, thresholds.rho_max, it_cap)
+        iterations += nit
+        evaluations += ns
+        closure = e.metrics.get("closure", math.inf)
+        cmax = thresholds.closure_max
+        if not e.failed and cmax is not None and cmax < closure:
+            c, nit, ns = _pass(evaluator, e.vector, config, progress, label, thresholds.rho_max,
+                               it_cap, cmax)
+            iterations += nit
+            evaluations += ns
+            if not c.failed and c.metrics.get("closure", math.inf) <= cmax:
+                e = c
+        if e.failed:
+            break
+        path.append(e)
+        theta, masks, learned = genome.decode(e.vector)
+        masks = masks & (np.abs(theta) >= thr)
+        n = int(np.count_nonzero(masks))
+        if n <= 1:
+            break
+        if thresholds.max_terms is not None and n <= thresholds.max_terms and \
+                not thresholds.meets(e):
+            break  # pruning further will not bring back what is already lost
+        excess = n - thresholds.max_terms if thresholds.max_terms is not None else 0
+        k = max(1, excess // 2)
+        order = [i for i in np.argsort(term_scores(problem, np.where(masks, theta, 0.0)))
+                 if masks[i]]
+        nxt: Evaluation | None = None
+        for attempt in range(len(order) - k + 1):  # the weakest k, else single terms
+            drop = order[:k] if attempt == 0 else [order[k - 1 + attempt]]
+            keep = masks.copy()
+            keep[drop] = False
+            pruned = problem.evaluate(genome.encode(np.where(keep, theta, 0.0), keep, learned))
+            evaluations += 1
+            if pruned.feasible and pruned.objectives["matching"] <= eps:
+                nxt = pruned
+                break
+        if nxt is None:
+            break
+        v = nxt.vector
+    good = [e for e in path if thresholds.meets(e)]
+    best = min(good, key=lambda e: (e.objectives["complexity"], e.objectives["task"])) \
+        if good else None
+    return Sparsified(path, best, iterations, evaluations)
