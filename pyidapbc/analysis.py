@@ -431,8 +431,10 @@ def drift_record(X: ArrayLike, x0: ArrayLike, amplitude: ArrayLike, names: Seque
                  status: str = "ok") -> dict[str, Any]:
     """JSON-ready drift of a run sampled at the multiples of the period, ``X[k] = x(kT)``
     (``X[0] = x0``): ``drift[k-1] = max_i |x_i(kT) - x0_i|``, the mean drift per period
-    (``drift[-1] / N``), and ``relative``: the largest ``|x_i(kT) - x0_i| / A_i`` over all
-    periods and states, ``A_i`` the amplitude (half the range over one period) of state i."""
+    (``drift[-1] / N``), ``relative``: the largest drift over all periods divided by the
+    orbit's amplitude ``max_i A_i`` (``A_i`` half the range of state i over one period; the
+    position's for the microactuator), and ``relative_by_state``: the largest
+    ``|x_i(kT) - x0_i| / A_i`` per state (stricter for states that hardly move)."""
     X = np.asarray(X, dtype=float)
     x0 = np.asarray(x0, dtype=float)
     amp = np.asarray(amplitude, dtype=float)
@@ -444,7 +446,8 @@ def drift_record(X: ArrayLike, x0: ArrayLike, amplitude: ArrayLike, names: Seque
     return {"n_periods": n, "status": status, "drift": [_num(float(v)) for v in drift],
             "final": _num(float(drift[-1])) if n else None,
             "per_period": _num(float(drift[-1]) / n) if n else None,
-            "relative": _num(float(np.nanmax(rel))) if n and np.any(np.isfinite(rel)) else None,
+            "relative": _num(float(np.max(drift)) / float(np.max(amp)))
+            if n and np.max(amp) > 0 else None,
             "relative_by_state": {k: _num(float(np.nanmax(rel[:, i]))) if n else None
                                   for i, k in enumerate(names)},
             "amplitude": {k: _num(float(a)) for k, a in zip(names, amp, strict=True)}}

@@ -408,13 +408,16 @@ def _long_run(results: Results) -> list[str]:
         return []
     n = runs[0][1].get("n_periods")
     rows = [(name, _fmt(r.get("final"), ".3g"), _fmt(r.get("per_period"), ".3g"),
-             _fmt(r.get("relative"), ".3g"), str(r.get("status", "ok"))) for name, r in runs]
+             _fmt(r.get("relative"), ".3g"),
+             ", ".join(f"{k} {_fmt(v, '.3g')}" for k, v in
+                       (r.get("relative_by_state") or {}).items()),
+             str(r.get("status", "ok"))) for name, r in runs]
     return [f"## Drift over {n} periods", "",
             "max_i \\|x_i(kT) - x_i(0)\\| after the last period, per period (that divided by "
-            "the number of periods), and relative: the largest \\|x_i(kT) - x_i(0)\\| / A_i "
-            "over all periods and states (A_i half the range of state i over the first "
-            "period).", "",
-            *_table(rows, ("run", "drift", "per period", "relative", "status"))]
+            "the number of periods), relative: the largest drift over all periods divided by "
+            "the orbit's amplitude max_i A_i (A_i half the range of state i over the first "
+            "period), and the largest \\|x_i(kT) - x_i(0)\\| / A_i per state.", "",
+            *_table(rows, ("run", "drift", "per period", "relative", "per state", "status"))]
 
 
 def _damping(results: Results, design: Shown) -> list[str]:

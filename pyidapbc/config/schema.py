@@ -151,14 +151,16 @@ class Study(Section):
     # -- copies --------------------------------------------------------------------------------
     def quick(self) -> Study:
         """A copy for smoke runs (``--quick``): at most 8 individuals, 2 generations,
-        5 refinement iterations, written to ``<output.dir>-quick`` (idempotent)."""
+        5 refinement iterations (also per sparse pass), written to ``<output.dir>-quick``
+        (idempotent)."""
         out = self.output.dir
         s, r = self.search, self.refine
         return self.model_copy(update={
             "search": s.model_copy(update={"population": min(s.population, QUICK_POPULATION),
                                            "generations": min(s.generations,
                                                               QUICK_GENERATIONS)}),
-            "refine": r.model_copy(update={"max_iter": min(r.max_iter, QUICK_MAX_ITER)}),
+            "refine": r.model_copy(update={"max_iter": min(r.max_iter, QUICK_MAX_ITER),
+                                           "sparse_iter": min(r.sparse_iter, QUICK_MAX_ITER)}),
             "output": self.output.model_copy(update={
                 "dir": out if out.name.endswith("-quick") else out.with_name(out.name + "-quick")}),
         })

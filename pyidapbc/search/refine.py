@@ -63,6 +63,8 @@ RHO_FD_STEP = 1e-5
 #: the stability constraint is imposed in passes over at most this many active coefficients
 #: (its gradient costs one monodromy run per chart coordinate)
 RHO_MAX_ACTIVE = 40
+#: the sparse refinement tightens the closure constraint by this factor per round
+CLOSURE_STEP = 0.1
 
 FloatArray = np.ndarray
 Progress = Callable[[dict], None]
@@ -615,21 +617,27 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     iterations = evaluations = 0
     it_cap = max_iter if max_iter is not None else config.max_iter
     for _ in range(max_rounds):
-        # a pass on the task (and rho), then one with the closure constraint when the orbit
-        # does not close (SLSQP seldom finds that feasible set from a far start; when it
-        # finds none, the pass returns its start)
+        # a pass on the task (and rho), then, when the orbit does not close, one with the
+        # closure constraint tightened by CLOSURE_STEP per round down to closure_max
+        # (continuation: SLSQP seldom finds the final feasible set from a far start; when a
+        # pass finds no feasible point it returns its start)
         e, nit, ns = _pass(evaluator, v, config, progress, label, thresholds.rho_max, it_cap)
         iterations += nit
         evaluations += ns
-        closure = e.metrics.get("closure", math.inf)
         cmax = thresholds.closure_max
-        if not e.failed and cmax is not None and cmax < closure:
+        for step in (CLOSURE_STEP, 0.5):  # a smaller step when the first does not reach
+            closure = e.metrics.get("closure", math.inf)
+            if e.failed or cmax is None or not cmax < closure < math.inf:
+                break
+            goal = max(cmax, step * closure)
             c, nit, ns = _pass(evaluator, e.vector, config, progress, label, thresholds.rho_max,
-                               it_cap, cmax)
+                               it_cap, goal)
             iterations += nit
             evaluations += ns
-            if not c.failed and c.metrics.get("closure", math.inf) <= cmax:
+            if not c.failed and c.metrics.get("closure", math.inf) <= goal:
                 e = c
+                if step == CLOSURE_STEP:
+                    break
         if e.failed:
             break
         path.append(e)
