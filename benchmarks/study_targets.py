@@ -64,6 +64,34 @@ def phases(name: str, out: Path) -> str:
     return f"{name} phases: " + ", ".join(parts)
 
 
+def orbit15(s: dict, out: Path) -> str:
+    """Issue 15's targets of the selected orbit: terms, corrected-orbit multipliers, drift
+    over 50 periods (FMU loop; Ecos at the exported steps from export/long_run.json)."""
+    sel = s["selected"]
+    n = sel["n_terms"]
+    co = sel.get("corrected_orbit") or {}
+    mu = sorted((abs(complex(*z)) for z in co.get("floquet_multipliers") or []), reverse=True)
+    trivial = co.get("trivial_multiplier")
+    rest = list(mu)
+    if trivial is not None and rest:
+        t = abs(complex(*trivial))
+        rest.remove(min(rest, key=lambda m: abs(m - t)))
+    rho = max(rest) if rest else float("nan")
+    text = (f"orbit (issue 15): terms={n} (<= 15 {verdict(n <= 15)}), corrected-orbit "
+            f"non-trivial |mu|={', '.join(f'{m:.4f}' for m in rest) or 'none'} "
+            f"(<= 0.95 {verdict(rho <= 0.95)})")
+    runs = [("FMU loop", (s.get("long_run") or {}).get("fmu_loop"))]
+    extra = out / "export" / "long_run.json"
+    if extra.exists():
+        runs += [(f"Ecos h={r['step']:g}", r) for r in json.loads(extra.read_text())["cosim"]]
+    for name, r in runs:
+        if r:
+            rel = r["relative"] if r["relative"] is not None else float("nan")
+            text += (f"; drift over {r['n_periods']} periods {name}={r['final']:.3g} "
+                     f"({rel:.2%} of the amplitude, < 1% {verdict(rel < 0.01)})")
+    return text
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "results" / "benchmarks"))
@@ -87,6 +115,7 @@ def main() -> None:
         lines.append(f"orbit: mean_eta_sq={eta:.3g} (<= 1e-8 {verdict(eta <= 1e-8)}), "
                      f"closure={closure:.3g} (<= 1e-3 {verdict(closure <= 1e-3)}), "
                      f"task={s['selected']['objectives']['task']:.4g}")
+        lines.append(orbit15(s, out / "orbit"))
         lines.append(f"orbit default study wall={wall:.0f}s (<= 90 s {verdict(wall <= 90)})")
         lines.append(phases("orbit", out / "orbit"))
     wall, s = run(studies / "orbit.toml", out / "orbit-quick", "--quick", "--workers", "2")

@@ -409,7 +409,7 @@ def _sparsify(study: Any, evaluator: Any, problem: Any) -> Any:
     start = problem.evaluate(seeds[0], stability=th.rho_max is not None)
     bar = Progress("sparse", 1, unit="design")
     r = sparsify(evaluator, start, study.refine, th, progress=bar.note, label="sparse",
-                 max_iter=study.refine.sparse_iter)
+                 max_iter=min(study.refine.sparse_iter, study.refine.max_iter))
     bar.step(1, "done")
     bar.close()
     for e in r.path:

@@ -415,7 +415,7 @@ class RefineConfig(Section):
         "any")] = None
     sparse_iter: Annotated[int, Int(1), Field(
         description="SLSQP iterations per pass of the sparse refinement (each pruning round "
-        "has one or two passes)")] = 40
+        "has one to three passes), at most max_iter")] = 40
     fd_step: Annotated[float, Num(0.0, 1.0, lo_open=True, hi_open=True), Field(
         description="finite-difference step on the coefficients")] = 1e-3
 

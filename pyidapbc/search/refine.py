@@ -63,8 +63,12 @@ RHO_FD_STEP = 1e-5
 #: the stability constraint is imposed in passes over at most this many active coefficients
 #: (its gradient costs one monodromy run per chart coordinate)
 RHO_MAX_ACTIVE = 40
-#: the sparse refinement tightens the closure constraint by this factor per round
+#: the sparse refinement tightens the closure constraint by this factor per pass ...
 CLOSURE_STEP = 0.1
+#: ... in at most this many passes per round
+CLOSURE_PASSES = 6
+#: removals the sparse refinement tries (each refined) before it stops at a good design
+BACKTRACK = 3
 
 FloatArray = np.ndarray
 Progress = Callable[[dict], None]
@@ -602,8 +606,9 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     then remove the weakest terms (:func:`term_scores`; half the excess over
     ``max_terms`` at a time, then one by one), match the pruned design again by the inner
     problem, and refine again; a removal that loses the matching is retried on the next
-    weakest single term, up to the strongest.  ``grow``: first switch on the
-    :func:`free_terms` of the start."""
+    weakest single term, up to the strongest, and once the design is good a removal whose
+    refinement is not good is undone and the next tried (at most :data:`BACKTRACK`).
+    ``grow``: first switch on the :func:`free_terms` of the start."""
     problem = evaluator.local
     genome = problem.genome
     eps = config.eps_matching
@@ -616,56 +621,80 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     path: list[Evaluation] = []
     iterations = evaluations = 0
     it_cap = max_iter if max_iter is not None else config.max_iter
-    for _ in range(max_rounds):
-        # a pass on the task (and rho), then, when the orbit does not close, one with the
-        # closure constraint tightened by CLOSURE_STEP per round down to closure_max
-        # (continuation: SLSQP seldom finds the final feasible set from a far start; when a
-        # pass finds no feasible point it returns its start)
+    counts = {"iterations": 0, "evaluations": 0}
+
+    def refined(v: np.ndarray) -> Evaluation:
+        """One round's refinement: a pass on the task (and rho), then, when the orbit does
+        not close, passes with the closure constraint tightened by CLOSURE_STEP per pass
+        (by 2 after a pass that does not reach it) down to closure_max (continuation: SLSQP
+        seldom finds the final feasible set from a far start; a pass that finds no feasible
+        point returns its start)."""
         e, nit, ns = _pass(evaluator, v, config, progress, label, thresholds.rho_max, it_cap)
-        iterations += nit
-        evaluations += ns
+        counts["iterations"] += nit
+        counts["evaluations"] += ns
         cmax = thresholds.closure_max
-        for step in (CLOSURE_STEP, 0.5):  # a smaller step when the first does not reach
+        step, misses = CLOSURE_STEP, 0
+        for _ in range(CLOSURE_PASSES):
             closure = e.metrics.get("closure", math.inf)
             if e.failed or cmax is None or not cmax < closure < math.inf:
                 break
             goal = max(cmax, step * closure)
             c, nit, ns = _pass(evaluator, e.vector, config, progress, label, thresholds.rho_max,
                                it_cap, goal)
-            iterations += nit
-            evaluations += ns
+            counts["iterations"] += nit
+            counts["evaluations"] += ns
             if not c.failed and c.metrics.get("closure", math.inf) <= goal:
-                e = c
-                if step == CLOSURE_STEP:
+                e, step, misses = c, CLOSURE_STEP, 0
+            else:  # a smaller step when this one does not reach; two misses end it
+                step, misses = 0.5, misses + 1
+                if misses >= 2:
                     break
-        if e.failed:
-            break
+        return e
+
+    e = refined(v)
+    rounds = 1
+    while not e.failed and rounds < max_rounds:
         path.append(e)
         theta, masks, learned = genome.decode(e.vector)
         masks = masks & (np.abs(theta) >= thr)
         n = int(np.count_nonzero(masks))
         if n <= 1:
             break
-        if thresholds.max_terms is not None and n <= thresholds.max_terms and \
-                not thresholds.meets(e):
+        good_now = thresholds.meets(e, terms=False)
+        if thresholds.max_terms is not None and n <= thresholds.max_terms and not good_now:
             break  # pruning further will not bring back what is already lost
         excess = n - thresholds.max_terms if thresholds.max_terms is not None else 0
         k = max(1, excess // 2)
         order = [i for i in np.argsort(term_scores(problem, np.where(masks, theta, 0.0)))
                  if masks[i]]
+        # removals to try: the weakest k, then single terms from the weakest up; once the
+        # design is good, a removal whose refinement is not good is undone and the next one
+        # tried (at most BACKTRACK), so that pruning never trades a good design for a bad one
         nxt: Evaluation | None = None
-        for attempt in range(len(order) - k + 1):  # the weakest k, else single terms
+        tries = 0
+        for attempt in range(len(order) - k + 1):
             drop = order[:k] if attempt == 0 else [order[k - 1 + attempt]]
             keep = masks.copy()
             keep[drop] = False
             pruned = problem.evaluate(genome.encode(np.where(keep, theta, 0.0), keep, learned))
-            evaluations += 1
-            if pruned.feasible and pruned.objectives["matching"] <= eps:
-                nxt = pruned
+            counts["evaluations"] += 1
+            if not (pruned.feasible and pruned.objectives["matching"] <= eps):
+                continue  # the removal loses the matching
+            cand = refined(pruned.vector)
+            rounds += 1
+            if not cand.failed and (not good_now or thresholds.meets(cand, terms=False)):
+                nxt = cand
+                break
+            tries += 1
+            if tries >= BACKTRACK or rounds >= max_rounds:
                 break
         if nxt is None:
             break
-        v = nxt.vector
+        e = nxt
+    else:
+        if not e.failed:
+            path.append(e)
+    iterations, evaluations = counts["iterations"], counts["evaluations"] + evaluations
     good = [e for e in path if thresholds.meets(e)]
     best = min(good, key=lambda e: (e.objectives["complexity"], e.objectives["task"])) \
         if good else None
