@@ -218,7 +218,6 @@ def test_refinement_stays_certified_with_few_simulations(tmp_path):
     """From a certified regulation design, the exact-gradient refinement lowers J_task with
     a few dozen plant simulations and its result is certified again by the inner problem's
     own check (matching, equilibrium, Hessian, damping)."""
-    from dataclasses import replace
 
     from pyidapbc.builder import build_problem
     from pyidapbc.config import load_study
@@ -233,7 +232,7 @@ def test_refinement_stays_certified_with_few_simulations(tmp_path):
         seeds = problem.seed_vectors(4, np.random.default_rng(0))
         start = problem.evaluate(seeds[0])
         assert start.design_status == "certified"
-        r = refine(ev, start, replace(study.refine, max_iter=15))
+        r = refine(ev, start, study.refine.model_copy(update={"max_iter": 15}))
         eps = study.refine.eps_matching
         assert r.improved and merit(r.result, eps) < merit(start, eps)
         assert r.result.design_status == "certified" and r.result.feasible
