@@ -60,6 +60,10 @@ RHO_FAILED = 10.0
 #: forward-difference step of rho in the chart coordinates (coefficient units); the
 #: monodromy is accurate to ~rtol, so the gradient to ~rtol / step
 RHO_FD_STEP = 1e-5
+#: the gradient of the stability constraint is computed only within this distance of
+#: rho_max (farther inside, SLSQP sees it as constant; a step that crosses it is seen at the
+#: next iterate, and a design is accepted as the best only when it is stable)
+RHO_INACTIVE = 0.05
 #: the stability constraint is imposed in passes over at most this many active coefficients
 #: (its gradient costs one monodromy run per chart coordinate)
 RHO_MAX_ACTIVE = 40
@@ -308,6 +312,8 @@ class _Pass:
             if x is None or D is None:
                 return out
             r0 = self._rho(x, learned)
+            if r0 < rho_max - RHO_INACTIVE:
+                return out  # far inside: the linearisation is the constant, no runs needed
             h = RHO_FD_STEP
             for j in range(chart.dim):
                 out[j] = -(self._rho(x + h * D[:, j], learned) - r0) / h
