@@ -64,6 +64,7 @@ class Fixtures:
     done: Path = Path()  # finished regulation run (checkpoint inside)
     results: Path = Path()  # finished quick orbit run
     div_fmu: Path = Path()
+    limited_fmu: Path = Path()  # the microactuator with m(min = 0), q(min = 0, max = 1)
 
     def copy(self, name: str, tmp: Path) -> Path:
         src = {"done": self.done, "results": self.results}[name]
@@ -96,6 +97,54 @@ def small_study(tmp: Path, generations: int = 1, edit: tuple[str, str] | None = 
         assert edit[0] in text, edit
         path.write_text(text.replace(edit[0], edit[1], 1))
     return path
+
+
+def edit_toml(text: str, table: str, key: str, raw: str | None) -> str:
+    """``text`` with ``key`` of ``[table]`` ("" = top level) set to the TOML text ``raw``
+    (inserted after the table's header when absent; removed when ``raw`` is None)."""
+    lines = text.splitlines()
+    start = 0
+    if table:
+        start = lines.index(f"[{table}]") + 1
+    end = next((i for i in range(start, len(lines)) if lines[i].startswith("[")), len(lines))
+    for i in range(start, end):
+        if lines[i].split("=")[0].strip() == key and not lines[i].startswith("#"):
+            if raw is None:
+                del lines[i]
+            else:
+                lines[i] = f"{key} = {raw}"
+            break
+    else:
+        if raw is not None:
+            lines.insert(start, f"{key} = {raw}")
+    return "\n".join(lines) + "\n"
+
+
+def study_set(tmp: Path, changes: dict[str, str | None], append: str = "",
+              base: str = "regulation") -> Path:
+    """The small study with dotted keys set to raw TOML values (``{"search.seed": "1.5"}``;
+    the last dot separates table and key) and ``append`` added at the end."""
+    path = small_study(tmp) if base == "regulation" else _orbit_study(tmp)
+    text = path.read_text()
+    for dotted, raw in changes.items():
+        table, _, key = dotted.rpartition(".")
+        text = edit_toml(text, table, key, raw)
+    path.write_text(text + append, encoding="utf-8")
+    return path
+
+
+def _orbit_study(tmp: Path) -> Path:
+    sys.path.insert(0, str(ROOT))
+    from tests.test_study import small_study as make
+
+    return make(tmp, base="orbit", generations=1)
+
+
+def fifo(tmp: Path, name: str) -> str:
+    """A named pipe nobody writes to: opening it for reading blocks."""
+    path = tmp / name
+    os.mkfifo(path)
+    return str(path)
 
 
 # ====================================================================== file factories
@@ -560,6 +609,217 @@ def cases() -> list[Case]:
         str(small_study(t, generations=3)), "--out", str(fx.copy("done", t)), "--resume"],
         guard="done")
 
+    # -- study files against the pydantic schema (pyidapbc.config) ---------------------------
+    def study_case(name: str, changes: dict[str, str | None], append: str = "",
+                   base: str = "regulation", extra: tuple[str, ...] = (), **kw: object) -> None:
+        add(f"study schema: {name}", T, lambda t, fx, c=changes, a=append, b=base, e=extra: [
+            str(study_set(t, c, a, b)), "--out", str(t / "o"), "--workers", "1", *e], **kw)
+
+    raw_values = {
+        "search.population": ['"64"', "64.5", "true", "1e11", "100000000000", "-1", "0", "[64]",
+                              "{ n = 64 }", "1979-05-27", "9223372036854775807", "nan", "inf"],
+        "search.generations": ["0", "-5", '"1"', "2.5", "1e3"],
+        "search.seed": ["-1", "4294967296", "1.5", '"0"', "nan", "9223372036854775807"],
+        "search.algorithm": ['"NSGA2 "', '""', '"cmaes"', "1",
+                             "\"__import__('os').system('touch PWNED')\""],
+        "search.objectives": ["[]", '["task"]', '["task", "task"]', '"task"', "[1, 2]",
+                              '["task", "speed"]'],
+        "search.workers": ["1000", "-1", "1.5", '"all"', "99999999999999999"],
+        "search.oversubscribe": ['"yes"', "1"],
+        "search.sparsity": ['"none"'],
+        "search.seed_hamiltonian": ['"Hx"', '""', "\"__import__('os')\""],
+        "simulation.n_output": ["1e9", "1000000000", "2", "0", "nan", "inf", '"301"'],
+        "simulation.rtol": ["nan", "inf", "0", "-1", "1", '"1e-8"', "1e-400"],
+        "simulation.atol": ["-0.0", "nan", "-1e-10"],
+        "simulation.max_step": ["0", "-1", "nan", "-inf", "1e-9"],
+        "simulation.max_steps": ["1e12", "5", "0", "100000000000"],
+        "simulation.time_budget": ["0", "-1", "nan", "-inf", '"5 s"'],
+        "task.horizon": ["1e300", "1e-300", "nan", "inf", "-1", "0", '"3"', "1e309",
+                         "1979-05-27T07:32:00Z", "[3.0]"],
+        "task.q_star": ["nan", "inf", "0.7", '"0.3"', "1e300", "-1e300"],
+        "task.kind": ['"orbits"', '""', "1", '"__class__"'],
+        "task.position": ['"z"', '""', '"q; rm -rf /"', "1"],
+        "task.gamma1": ["-1", "nan"],
+        "task.x_star": ["{ zz = 1.0 }", "{ q = nan }", '"q"'],
+        "task.alpha_final": ["-inf"],
+        "plant.fmu": ['""', "1", '"/dev/zero"', '"/etc/passwd"', '"../../../../../etc/shadow"',
+                      '"/dev/null"'],
+        "plant.model": ['"/dev/zero"', '""', "[1]"],
+        "dictionary.degree": ["9", "-1", "1e3", '"3"', "2.5", "99999999999999999999"],
+        "dictionary.family": ['"neural"', '"Polynomial"', "[]"],
+        "dictionary.include_bias": ['"false"'],
+        "target.R_d": ['"full "', '"dense"'],
+        "target.J_d_zero": ["[[0, 5]]", '[["q", "zz"]]', "[[0]]", '"all"', "[[-1, 0]]",
+                            "[[1.5, 0]]"],
+        "target.coefficient_bound": ["0", "nan", "inf", "-10"],
+        "refine.select": ['["best"]', '"knee"'],
+        "refine.method": ['"BFGS"'],
+        "refine.max_iter": ["0"],
+        "refine.fd_step": ["2", "0"],
+        "refine.eps_matching": ["0"],
+        "certificate.samples": ["1e9", "7", "1000000000"],
+        "certificate.validation_samples": ["10000000"],
+        "certificate.robustness": ["1", "-0.5"],
+        "reference.task": ['"x"'],
+        "reference.floquet_multipliers": ['["a"]'],
+        "output.dir": ['"/proc/pyidapbc"', "1", '"\\u0000x"'],
+        "name": ['"../../etc"', '""', '"a/b"', "1", '"' + "n" * 5000 + '"'],
+        "serach": ["1"],
+    }
+    for dotted, values in raw_values.items():
+        for raw in values:
+            shown = raw if len(raw) < 40 else raw[:20] + f"...({len(raw)} chars)"
+            study_case(f"{dotted} = {shown}", {dotted: raw})
+    params = {"m": ['"heavy"', "nan", "inf", "[1.0]", "true", "{ v = 1 }"],
+              "nosuch": ["1.0"], "\"ｍ\"": ["1.0"]}
+    for key, values in params.items():
+        for raw in values:
+            study_case(f"plant.parameters.{key} = {raw}", {f"plant.parameters.{key}": raw})
+    for what, raw in {"nan": "{ q = nan, p = 0.0, Q = 0.0 }", "unknown": "{ zz = 1.0 }",
+                      "text": '{ q = "a" }', "table": "{ q = { a = 1 } }"}.items():
+        add(f"study schema: task.x0 {what}", T, lambda t, fx, raw=raw: [
+            str(_replace_table(t, "task.x0", raw)), "--out", str(t / "o"), "--workers", "1"])
+    for what, raw in {"lo > hi": "[2.0, 1.0]", "one bound": "[1.0]", "nan": "[nan, 1.0]",
+                      "text": '"x"', "three": "[0.0, 1.0, 2.0]"}.items():
+        study_case(f"task.domain.q {what}", {"task.domain.q": raw})
+        study_case(f"task.learn_x0.q {what}", {"task.learn_x0.q": raw})
+    study_case("[[search]] array of tables", {}, append="\n[[search]]\npopulation = 8\n")
+    study_case("[search.population] table", {"search.population": None},
+               append="\n[search.population]\nn = 8\n")
+    study_case("[plant.parameters.m] table", {"plant.parameters.m": None},
+               append="\n[plant.parameters.m]\nvalue = 1.0\n")
+    study_case("[task.x0.q] table", {"task.x0.q": None}, append="\n[task.x0.q]\nv = 0.5\n")
+    study_case("unknown table", {}, append="\n[serach]\npopulation = 8\n")
+    study_case("orbit with regulation keys", {"task.q_star": "0.4", "task.alpha_final": "1.0"},
+               base="orbit")
+    study_case("orbit, even n_output", {"simulation.n_output": "300"}, base="orbit")
+    study_case("orbit, momentum zz", {"task.momentum": '"zz"'}, base="orbit")
+    study_case("orbit, learn_x0 of an unknown state", {"task.learn_x0.zz": "[0.0, 1.0]"},
+               base="orbit")
+    add("study schema: deeply nested inline tables", T, lambda t, fx: [
+        write(t, "s.toml", "a = " + "{ b = " * 5000 + "1" + " }" * 5000 + "\n")])
+    add("study schema: deeply nested arrays", T, lambda t, fx: [
+        write(t, "s.toml", "a = " + "[" * 5000 + "1" + "]" * 5000 + "\n")])
+    add("study schema: BOM", T, lambda t, fx: [
+        write(t, "s.toml", "\ufeff" + small_study(t).read_text())])
+    add("study schema: NUL byte", T, lambda t, fx: [
+        write(t, "s.toml", small_study(t).read_text().replace("[task]", "[ta\x00sk]"))])
+    add("study schema: 20 MB of comments", T, lambda t, fx: [
+        write(t, "s.toml", ("#" * 999 + "\n") * 20000 + small_study(t).read_text())],
+        timeout=120)
+    add("study schema: a 1e6-element array", T, lambda t, fx: [
+        str(study_set(t, {"search.objectives": "[" + ", ".join(['"task"'] * 1_000_000) + "]"}))])
+    add("study: a FIFO", T, lambda t, fx: [fifo(t, "s.toml")], timeout=60)
+    add("study: /dev/zero", T, lambda t, fx: ["/dev/zero"], timeout=60)
+    add("study: a symlink loop", T, lambda t, fx: [_loop(t)])
+    add("study schema: plant.fmu a FIFO", T, lambda t, fx: [
+        str(study_set(t, {"plant.fmu": f'"{fifo(t, "p.fmu")}"'})), "--out", str(t / "o")],
+        timeout=60)
+    add("study schema: plant.model a FIFO", T, lambda t, fx: [
+        str(study_set(t, {"plant.model": f'"{fifo(t, "p.mo")}"'})), "--out", str(t / "o")],
+        timeout=60)
+    add("study schema: m below the declared min = 0", T, lambda t, fx: [
+        str(study_set(t, {"plant.fmu": f'"{fx.limited_fmu}"', "plant.parameters.m": "-1.0"})),
+        "--out", str(t / "o"), "--workers", "1"])
+    add("study schema: q* above the declared max = 1", T, lambda t, fx: [
+        str(study_set(t, {"plant.fmu": f'"{fx.limited_fmu}"', "task.q_star": "1.5",
+                          "task.domain.q": None})), "--out", str(t / "o"), "--workers", "1"])
+    for argv in (["--seed", "99999999999999999999"], ["--seed", "1e3"], ["--seed", "nan"],
+                 ["--seed", "-1"], ["--seed", ""], ["--workers", "1000"],
+                 ["--workers", "99999999999999999999"], ["--workers", "1e3"],
+                 ["--workers", "2.5"], ["--out", ""], ["--quick", "--seed", "-7"]):
+        add(f"study: {' '.join(argv)}", T, lambda t, fx, argv=argv: [
+            str(fx.study), *(argv if "--out" in argv else ["--out", str(t / "o"), *argv])])
+
+    # -- sympy dictionary expressions (pyidapbc.expressions) -------------------------------
+    exprs = {
+        "__import__": "__import__('os').system('touch PWNED')",
+        "class walk": "().__class__.__bases__[0].__subclasses__()",
+        "lambda": "lambda: 1",
+        "attribute": "q.__class__",
+        "eval": "eval('1')",
+        "exec": "exec('import os')",
+        "open": "open('/etc/passwd')",
+        "getattr": "getattr(q, 'x')",
+        "conditional": "q if q else p",
+        "comprehension": "[q for q in ()]",
+        "statement": "q; import os",
+        "newline": "q\nimport os",
+        "dunder name": "__builtins__",
+        "sympy name": "Symbol('x')",
+        "subscript": "q[0]",
+        "string": "'q' + \"p\"",
+        "walrus": "(x := 1)",
+        "f-string": "f'{q}'",
+        "deep parentheses": "(" * 1000 + "q" + ")" * 1000,
+        "deep unary": "-" * 5000 + "q",
+        "deep powers": "q^" * 500 + "q",
+        "deep calls": "sin(" * 500 + "q" + ")" * 500,
+        "very long": "q*" * 6000 + "q",
+        "long name": "x" * 20000,
+        "constant power": "10^400",
+        "tower": "2^(2^(2^(2^10)))",
+        "division by zero": "q/0",
+        "zero denominator": "q/(p-p)",
+        "log(0)": "log(0)",
+        "sqrt(-1)": "sqrt(-1)",
+        "complex power": "(-8)^(1/3)",
+        "exp overflow": "exp(exp(exp(1000)))",
+        "huge exponent": "q^1e300",
+        "negative huge exponent": "q^-1e300",
+        "huge literal": "9" * 5000,
+        "1e999": "1e999*q",
+        "arity": "sin(q, p)",
+        "atan2 arity": "atan2(q)",
+        "fullwidth q": "\uff51",
+        "NUL": "q\x00",
+        "empty": "",
+        "spaces": "   ",
+        "unknown symbol": "zz",
+        "zero": "0",
+        "constant": "pi",
+        "duplicate": ["q", "q"],
+        "not a list": "@q",
+        "numbers": [1, 2],
+        "nested list": [["q"]],
+        "tables": [{"a": 1}],
+        "empty list": [],
+        "one of many bad": ["q", "p", "Q", "q*p", "q^2", "bad(", "p^2"],
+    }
+    for what, value in exprs.items():
+        if what == "not a list":
+            raw = '"q"'
+        else:
+            items = value if isinstance(value, list) else [value]
+            raw = "[" + ", ".join(_toml_value(v) for v in items) + "]"
+        add(f"study expressions: {what}", T, lambda t, fx, raw=raw: [
+            str(study_set(t, {"dictionary.family": '"sympy"', "dictionary.degree": None,
+                              "dictionary.include_bias": None, "dictionary.expressions": raw,
+                              "search.seed_hamiltonian": None})),
+            "--out", str(t / "o"), "--workers", "1"], timeout=120)
+    add("study expressions: degree with sympy", T, lambda t, fx: [
+        str(study_set(t, {"dictionary.family": '"sympy"', "dictionary.expressions": '["q"]',
+                          "search.seed_hamiltonian": None})), "--out", str(t / "o")])
+
+    # -- files that are not files -----------------------------------------------------------
+    add("build: /dev/zero", F, lambda t, fx: ["build", "/dev/zero", "--out", str(t / "o")],
+        timeout=60)
+    add("build: a FIFO", F, lambda t, fx: ["build", fifo(t, "m.mo"), "--out", str(t / "o")],
+        timeout=60)
+    add("simulate: /dev/zero", F, lambda t, fx: ["simulate", "/dev/zero"], timeout=60)
+    add("simulate: /dev/urandom", F, lambda t, fx: ["simulate", "/dev/urandom"], timeout=60)
+    add("simulate: a FIFO", F, lambda t, fx: ["simulate", fifo(t, "x.fmu")], timeout=60)
+    for st in ("1e300", "1e-300", "1e308"):
+        add(f"simulate: --stop-time {st}", F, lambda t, fx, st=st: [
+            "simulate", str(FMU), "--stop-time", st], timeout=120)
+    add("simulate: zip bomb", F, lambda t, fx: ["simulate", _bomb(t)], timeout=60)
+    for module in ("pyidapbc.report", "pyidapbc.export", "pyidapbc.viewer"):
+        short = module.split(".")[1]
+        add(f"{short}: summary.json a FIFO", module, lambda t, fx: [
+            str(_fifo_in(tamper_results(t, fx, "none"), "summary.json"))], timeout=60)
+        add(f"{short}: summary.json nested 100000 deep", module, lambda t, fx: [
+            str(_deep_summary(tamper_results(t, fx, "none"), forge=True))], timeout=60)
+
     # -- report / export / viewer ---------------------------------------------------------
     damage = ("pareto-extra-cell", "pareto-missing-cell", "pareto-index-text",
               "pareto-index-float", "pareto-index-dup", "pareto-task-text",
@@ -610,6 +870,67 @@ def cases() -> list[Case]:
     return out
 
 
+def _toml_value(v: object) -> str:
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string is a JSON string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    return str(v)
+
+
+def _replace_table(tmp: Path, table: str, inline: str) -> Path:
+    """The small study with ``[table]`` replaced by ``key = inline`` in its parent table."""
+    path = small_study(tmp)
+    lines = path.read_text().splitlines()
+    i = lines.index(f"[{table}]")
+    j = next(k for k in range(i + 1, len(lines)) if lines[k].startswith("["))
+    del lines[i:j]
+    parent, _, key = table.rpartition(".")
+    k = lines.index(f"[{parent}]") + 1
+    lines.insert(k, f"{key} = {inline}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _loop(tmp: Path) -> str:
+    a, b = tmp / "a.toml", tmp / "b.toml"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    return str(a)
+
+
+def _bomb(tmp: Path) -> str:
+    """An FMU whose binary inflates to 2 GiB (a few MB compressed)."""
+    out = tmp / "bomb.fmu"
+    with zipfile.ZipFile(FMU) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            if not info.filename.startswith("binaries/"):
+                dst.writestr(info.filename, src.read(info))
+        with dst.open("binaries/linux64/Microactuator.so", "w", force_zip64=True) as fh:
+            block = bytes(1 << 24)
+            for _ in range(128):
+                fh.write(block)
+    return str(out)
+
+
+def _fifo_in(folder: Path, name: str) -> Path:
+    (folder / name).unlink()
+    os.mkfifo(folder / name)
+    return folder
+
+
+def _deep_summary(folder: Path, forge: bool) -> Path:
+    (folder / "summary.json").write_text("[" * 100000 + "]" * 100000)
+    if forge:
+        sys.path.insert(0, str(ROOT))
+        from pyidapbc.resultsdir import write_manifest
+
+        write_manifest(folder, ["forged"], time.time())
+    return folder
+
+
 def _lock_dir(folder: Path) -> Path:
     (folder / ".lock").unlink(missing_ok=True)
     (folder / ".lock").mkdir()
@@ -648,6 +969,16 @@ def prepare(root: Path) -> Fixtures:
     subprocess.run([sys.executable, "-m", "pyidapbc.fmu", "build", str(div / "Div.mo"),
                     "--out", str(div)], cwd=ROOT, check=True, capture_output=True, env=env)
     fx.div_fmu = div / "Div.fmu"
+    text = MODEL.read_text(encoding="utf-8")
+    text = text.replace('parameter Real m(unit = "kg")', 'parameter Real m(unit = "kg", min = 0)')
+    text = text.replace('output Real q(start = q_start, fixed = true, unit = "m")',
+                        'output Real q(start = q_start, fixed = true, unit = "m", min = 0, '
+                        'max = 1)')
+    assert "min = 0)" in text and "max = 1)" in text
+    (div / "Microactuator.mo").write_text(text, encoding="utf-8")
+    subprocess.run([sys.executable, "-m", "pyidapbc.fmu", "build", str(div / "Microactuator.mo"),
+                    "--out", str(div)], cwd=ROOT, check=True, capture_output=True, env=env)
+    fx.limited_fmu = div / "Microactuator.fmu"
     return fx
 
 

@@ -113,8 +113,9 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            if rows:
-                writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            if rows:  # every column of every row (a resumed run may add columns)
+                names = list(dict.fromkeys(k for row in rows for k in row))
+                writer = csv.DictWriter(fh, fieldnames=names, restval="")
                 writer.writeheader()
                 writer.writerows(rows)
         os.replace(tmp, path)

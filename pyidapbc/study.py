@@ -139,6 +139,12 @@ def _certificate_options(study: Any, robustness: bool) -> Any:
 PHASE = ["setup"]
 
 
+def _enter(phase: str) -> None:
+    """Record (and log) the phase the run enters: an interruption names it."""
+    PHASE[0] = phase
+    log.info("phase: %s", phase)
+
+
 def study_identity(study: Any) -> dict[str, Any]:
     """What makes two runs the same search: the resolved study (defaults filled in) with the
     plant FMU and Modelica source replaced by their SHA-256, without what cannot change the
@@ -192,8 +198,10 @@ def _evaluator(evaluator: Any, dask: str | None) -> Iterator[Any]:
         raise
     try:
         yield evaluator
-    finally:
-        evaluator.close()
+    except BaseException:
+        evaluator.close(abort=True)  # Ctrl-C, SIGTERM or an error: kill the workers at once
+        raise
+    evaluator.close()
 
 
 def check_seed_hamiltonian(study: Any, problem: Any) -> None:
@@ -230,7 +238,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     t_start = time.perf_counter()
     started = time.time()
     phases: dict[str, dict[str, float]] = {}
-    PHASE[0] = "setup"
+    _enter("setup")
     identity = study_identity(study)
     checkpoint = out / CHECKPOINT
     state = load_checkpoint(out, identity) if resume else None  # refuse early, one line
@@ -261,7 +269,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 history.append(row)
                 results.write_history(out, history)
 
-            PHASE[0] = "search"
+            _enter("search")
             result = search(problem, study.search.algorithm,
                             ("n_gen", study.search.generations),
                             population=study.search.population, seed=study.search.seed,
@@ -269,19 +277,20 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                             resume=state is not None, identity=identity, callback=progress)
             bar.close()
             t_search = time.perf_counter() - t_start
+            wall_stops = _warn_wall_clock_stops(study, result.history)
             phases["search"] = {"seconds": t_search, "evaluations": result.evaluations
                                 + len(result.front)}
             t_refine = time.perf_counter()
             front = result.front
             results.write_pareto(out, problem, front)
             results.write_history(out, result.history)
-            PHASE[0] = "refinement"
+            _enter("refinement")
             refined, candidates = _refine(study, evaluator, front)
             phases["refinement"] = {
                 "seconds": time.perf_counter() - t_refine,
                 "evaluations": sum(r.evaluations for k, r in refined.items()
                                    if k == _first_name(refined, r))}
-            PHASE[0] = "certification"
+            _enter("certification")
             t0 = time.perf_counter()
             selected, certificate = _choose(study, problem, candidates)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
@@ -289,6 +298,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
                            "front_size": len(front), "workers": workers,
+                           "wall_clock_stops": wall_stops,
                            "feasible_front": sum(e.feasible for e in front)},
                 "refined": {k: {"start": r.start.objectives, "result": r.result.objectives,
                                 "iterations": r.iterations, "evaluations": r.evaluations,
@@ -300,7 +310,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                          "" if certificate.certified else " (" + "; ".join(certificate.failures)
                          + ")")
             if problem.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
-                PHASE[0] = "analysis"
+                _enter("analysis")
                 t0 = time.perf_counter()
                 a = selected.analyze()
                 extra["analysis"] = a
@@ -310,22 +320,37 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                          a["stability"], a["corrected_orbit"]["T"],
                          a["corrected_orbit"]["residual"], time.perf_counter() - t0)
             extra["seconds"] = time.perf_counter() - t_start
+            _enter("summary")
             t0 = time.perf_counter()
             summary = results.write_summary(out, study, selected, extra)
             phases["summary"] = {"seconds": time.perf_counter() - t0}
             if folder is not None:
                 folder.write_manifest(started)
-            PHASE[0] = "figures and export"
+            _enter("figures and export")
             _figures_report_export(out, selected, folder.out if folder is not None else out,
                                    phases)
             phases["total"] = {"seconds": time.perf_counter() - t_start}
             _write_phases(out, phases)
             if folder is not None:
-                PHASE[0] = "commit"
+                _enter("commit")
                 folder.commit()
     finally:
         problem.close()
     return summary
+
+
+def _warn_wall_clock_stops(study: Any, history: list[dict]) -> int:
+    """The number of evaluations that the wall-clock safety limit stopped (status
+    ``budget``), with a warning when there were any: they depend on the machine's speed, so
+    the same seed may give another result elsewhere (``simulation.max_steps`` is the
+    deterministic budget)."""
+    n = sum(int(row.get("wall_clock_stops") or 0) for row in history)
+    if n:
+        log.warning("warning: %d evaluation(s) were stopped by the wall-clock safety limit "
+                    "simulation.time_budget = %g s before simulation.max_steps = %d steps: "
+                    "those results depend on this machine's speed; raise time_budget",
+                    n, study.simulation.time_budget, study.simulation.max_steps)
+    return n
 
 
 def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:

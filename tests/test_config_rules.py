@@ -145,7 +145,7 @@ def test_step_limit_and_step_budget_must_fit_the_horizon(tmp_path: Path) -> None
     assert "simulation.max_step: 1e-06 s needs at least 1000000 steps over the horizon 1 s, " \
         "more than simulation.max_steps = 20000" in msg
     s = load_study(study_with(tmp_path, simulation__max_step=1e-6,
-                              simulation__max_steps=2_000_000))
+                              simulation__max_steps=2_000_000, simulation__time_budget=400.0))
     assert s.simulation.max_steps == 2_000_000
 
 
@@ -219,6 +219,53 @@ def test_the_evaluation_budget_is_a_step_count(tmp_path: Path) -> None:
         problem.close()
     assert [r.status for r in runs] == ["max_steps", "max_steps"]
     assert runs[0].t_end == runs[1].t_end and runs[0].n_steps == runs[1].n_steps
+
+
+def test_a_wall_clock_limit_below_the_step_budget_warns(tmp_path: Path) -> None:
+    """time_budget must sit far above what max_steps steps take, or the wall clock (the
+    machine's speed) decides which runs fail."""
+    with pytest.warns(ConfigWarning, match=r"simulation\.time_budget: 0\.5 s is not far above "
+                      r"the 2 s that simulation\.max_steps = 20000 steps may take"):
+        load_study(study_with(tmp_path, simulation__time_budget=0.5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConfigWarning)
+        load_study(study_with(tmp_path, simulation__time_budget=2.0))
+        load_study(study_with(tmp_path, simulation__time_budget=math.inf,
+                              simulation__max_steps=10**8))
+
+
+def test_runs_stopped_by_the_wall_clock_are_counted_and_reported(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """The same seed gives the same result unless the wall clock stopped runs: those are
+    counted per generation (history.csv) and reported, never silently mixed in."""
+    from pyidapbc.search.run import search
+    from pyidapbc.study import _warn_wall_clock_stops
+
+    def generation(**changes: Any) -> list[dict]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConfigWarning)
+            s = load_study(study_with(tmp_path, search__population=4, **changes))
+        problem = build_problem(s)
+        try:
+            return search(problem, "nsga2", ("n_gen", 1), population=4, seed=3).history
+        finally:
+            problem.close()
+
+    slow = generation(simulation__time_budget=1e-9)  # every run is stopped by the clock
+    assert slow[0]["wall_clock_stops"] == 4
+    fine = generation()
+    assert fine[0]["wall_clock_stops"] == 0
+
+    def numbers(rows: list[dict]) -> list[dict]:  # without the wall times
+        return [{k: v for k, v in r.items() if k not in ("seconds", "slowest")} for r in rows]
+
+    assert numbers(fine) == numbers(generation())  # the same seed, the same result
+    s = load_study(study_with(tmp_path, simulation__time_budget=1e-9))
+    with caplog.at_level("WARNING", logger="pyidapbc"):
+        assert _warn_wall_clock_stops(s, slow) == 4
+    assert "4 evaluation(s) were stopped by the wall-clock safety limit simulation.time_budget " \
+        "= 1e-09 s before simulation.max_steps = 20000 steps" in caplog.text
+    assert _warn_wall_clock_stops(s, fine) == 0
 
 
 def test_simulation_options_have_one_convention() -> None:

@@ -438,6 +438,29 @@ def _wait_for(proc: subprocess.Popen, lines: list[str], text: str, timeout: floa
     raise AssertionError(f"{text!r} never appeared: {''.join(lines)[-2000:]}")
 
 
+def _signal_when(proc: subprocess.Popen, text: str, sig: int, timeout: float,
+                 group: bool = False) -> str:
+    """Send ``sig`` once ``text`` appears on stderr (to the process group with ``group``,
+    as a terminal's Ctrl-C); returns stderr after checking the run stopped within seconds
+    with the signal's exit status and no traceback."""
+    lines: list[str] = []
+    try:
+        _wait_for(proc, lines, text, timeout)
+        sent = time.time()
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert time.time() - sent < 10, "did not stop within a few seconds"
+    assert proc.returncode == 128 + sig, err
+    assert "Traceback" not in err, err
+    return err
+
+
 @pytest.mark.parametrize(("sig", "phase"), [(signal.SIGINT, "refine "),
                                             (signal.SIGTERM, "search 1/")])
 def test_a_signal_stops_at_once_with_a_resume_command_that_pastes(tmp_path, sig, phase):
@@ -452,18 +475,7 @@ def test_a_signal_stops_at_once_with_a_resume_command_that_pastes(tmp_path, sig,
     proc = subprocess.Popen([sys.executable, "-m", "pyidapbc.study", str(study), "--out",
                              str(out), "--workers", "1", "--seed", "4"], cwd=ROOT, text=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    lines: list[str] = []
-    try:
-        _wait_for(proc, lines, phase, 180)
-        sent = time.time()
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert time.time() - sent < 10, "did not stop within a few seconds"
-    assert proc.returncode == 128 + sig, err
-    assert "Traceback" not in err
+    err = _signal_when(proc, phase, sig, 180)
     resume = err.split("Resume with: ")[1].strip()
     import shlex
 
@@ -477,6 +489,40 @@ def test_a_signal_stops_at_once_with_a_resume_command_that_pastes(tmp_path, sig,
     if proc is not None:  # the resume command works as printed
         assert proc.returncode == 0, proc.stderr
         assert (out / "manifest.json").is_file() and not (out / ".staging").exists()
+
+
+@pytest.mark.parametrize(("base", "phase", "sig"), [
+    ("regulation", "setup", signal.SIGINT),
+    ("regulation", "search", signal.SIGINT),
+    ("regulation", "certification", signal.SIGTERM),
+    ("orbit", "analysis", signal.SIGINT),
+    ("regulation", "figures and export", signal.SIGINT),
+])
+def test_every_phase_stops_at_once_and_leaves_nothing_temporary(tmp_path, base, phase, sig):
+    """Ctrl-C as a terminal sends it (to the whole process group, evaluation workers
+    included) in each phase: the run stops within seconds without a traceback, names the
+    phase, prints the command to continue, and leaves no scratch folder or partly extracted
+    FMU behind."""
+    tmp, cache = tmp_path / "tmp", tmp_path / "cache"
+    tmp.mkdir()
+    study = small_study(tmp_path, base=base, generations=1)
+    out = tmp_path / "out"
+    env = {**os.environ, "TMPDIR": str(tmp), "PYIDAPBC_CACHE": str(cache)}
+    proc = subprocess.Popen([sys.executable, "-m", "pyidapbc.study", str(study), "--out",
+                             str(out), "--workers", "2", "--seed", "3"], cwd=ROOT, env=env,
+                            text=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    err = _signal_when(proc, f"phase: {phase}", sig, 300, group=True)
+    assert "Error" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert f"interrupted ({signal.Signals(sig).name}) during the {phase}" in last, last
+    if phase in ("setup", "search"):  # no generation complete yet: run it again
+        assert "nothing to resume" in last and "--resume" not in last, last
+        assert not out.exists(), "an interrupted first generation left a folder"
+    else:
+        assert "Resume with: " in last and "--resume --seed 3 --workers 2" in last, last
+    assert list(tmp.iterdir()) == [], "temporary files outlived the signal"
+    assert not list(cache.rglob(".partial-*")), "a partly extracted FMU outlived the signal"
 
 
 def test_sigterm_during_a_build_leaves_no_temporary_folder(tmp_path):

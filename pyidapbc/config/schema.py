@@ -45,6 +45,11 @@ QUICK_MAX_ITER = 5
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
+#: Wall seconds per integrator step on a slow, shared machine (10x the ~1e-5 s measured):
+#: ``simulation.time_budget`` below ``max_steps`` times this gets a warning.
+SECONDS_PER_STEP = 1e-4
+
+
 class ConfigWarning(UserWarning):
     """A valid but physically doubtful study value (``<file>: <key>: <why>``)."""
 
@@ -101,7 +106,7 @@ class Study(Section):
         return name
 
     @model_validator(mode="after")
-    def _across_tables(self) -> Study:
+    def _across_tables(self, info: ValidationInfo) -> Study:
         self.task.check_study(self)
         sim = self.simulation
         steps = self.task.horizon / sim.max_step
@@ -109,6 +114,14 @@ class Study(Section):
             raise fail(f"{sim.max_step:g} s needs at least {math.ceil(steps)} steps over the "
                        f"horizon {self.task.horizon:g} s, more than simulation.max_steps = "
                        f"{sim.max_steps}", "simulation.max_step")
+        floor = sim.max_steps * SECONDS_PER_STEP
+        if sim.time_budget < floor:
+            ctx_of(info).warnings.append((
+                "simulation.time_budget",
+                f"{sim.time_budget:g} s is not far above the {floor:g} s that "
+                f"simulation.max_steps = {sim.max_steps} steps may take ({SECONDS_PER_STEP:g} s "
+                "per step on a slow machine): runs stopped by the wall clock make the results "
+                "depend on the machine; raise time_budget (inf: none)"))
         seed_h, plant = self.search.seed_hamiltonian, self.plant
         if seed_h is not None and seed_h not in plant.output_names:
             raise fail(f"{seed_h!r} is not an output of {plant.fmu.name} (outputs: "

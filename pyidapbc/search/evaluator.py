@@ -4,6 +4,13 @@ Each process holds one :class:`DesignProblem` (one FMU instance), rebuilt from t
 problem of the caller.  Results come back in the order of the inputs and every evaluation is
 a pure function of its decision vector, so a parallel or distributed run gives exactly the
 results of a serial one.
+
+Ctrl-C (which a terminal sends to the whole process group) is handled by the caller alone:
+worker processes start with SIGINT ignored, so none prints a traceback,
+and an interrupted caller kills them at once (:meth:`Evaluator.close` with ``abort``).  A
+worker that dies (SIGTERM, SIGKILL, out of memory) breaks the pool: the caller gets one line,
+never a hang (``concurrent.futures`` handles dead workers; ``multiprocessing.Pool`` waits
+forever for a queue lock that a killed worker held).
 """
 
 from __future__ import annotations
@@ -11,11 +18,15 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from functools import partial
 
 import numpy as np
 
+from ..errors import UserError
 from .problem import DesignProblem, Evaluation
 
 _WORKER: DesignProblem | None = None
@@ -26,6 +37,10 @@ def _init_worker(problem: DesignProblem) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _WORKER = problem  # unpickled: its own FMU instance
+
+
+def _ready() -> None:
+    """A no-op task: submitting it starts the worker processes."""
 
 
 def _evaluate(v: np.ndarray, inner: bool | None = None) -> Evaluation:
@@ -56,10 +71,23 @@ class Evaluator:
             # one BLAS thread per worker: the workers already fill the cores
             saved = {k: os.environ.get(k) for k in _THREAD_VARS}
             os.environ.update({k: "1" for k in _THREAD_VARS})
+            # the workers inherit an ignored SIGINT (exec keeps SIG_IGN), so that a Ctrl-C
+            # while they start (and import numpy, ...) is no KeyboardInterrupt traceback in
+            # each of them; meanwhile SIGINT is blocked here, so the caller's own Ctrl-C stays
+            # pending (Linux never discards a blocked signal) and arrives after the spawn
+            main = threading.current_thread() is threading.main_thread()
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
             try:
-                self._pool = ctx.Pool(self.workers, initializer=_init_worker,
-                                      initargs=(self.local,))
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                                 initializer=_init_worker,
+                                                 initargs=(self.local,))
+                for _ in range(self.workers):  # each submit starts a worker (while none is
+                    self._pool.submit(_ready)  # idle): all of them now, ignoring SIGINT
             finally:
+                if main:
+                    signal.signal(signal.SIGINT, handler)
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
                 for k, v in saved.items():
                     if v is None:
                         os.environ.pop(k, None)
@@ -67,15 +95,19 @@ class Evaluator:
                         os.environ[k] = v
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.close(abort=exc_type is not None)
 
-    def close(self) -> None:
-        """Stop the workers (the problem itself belongs to the caller)."""
+    def close(self, abort: bool = False) -> None:
+        """Stop the workers (the problem itself belongs to the caller); ``abort`` (an
+        interruption or error) kills them instead of letting them finish their tasks."""
         if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+            pool, self._pool = self._pool, None
+            if abort:
+                for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                    if proc.is_alive():
+                        proc.kill()
+            pool.shutdown(wait=True, cancel_futures=True)
         if self._client is not None:
             self._client.close()
             self._client = None
@@ -89,7 +121,12 @@ class Evaluator:
             return self._client.gather(futures)
         if self._pool is not None:
             chunk = max(1, len(vectors) // (4 * self.workers))
-            return self._pool.map(partial(_evaluate, inner=inner), vectors, chunksize=chunk)
+            try:
+                return list(self._pool.map(partial(_evaluate, inner=inner), vectors,
+                                           chunksize=chunk))
+            except BrokenProcessPool:
+                raise UserError("an evaluation worker process died (killed, or out of "
+                                "memory): fewer --workers or a smaller problem") from None
         return [self.local.evaluate(v, inner) for v in vectors]
 
 

@@ -222,7 +222,8 @@ def search(problem: DesignProblem, algorithm: Any = "nsga2", termination: Any = 
             "generation": state.generation, "evaluations": state.evaluations,
             "failures": fails, "feasible": sum(e.feasible for e in evals),
             "seconds": time.perf_counter() - t0,
-            "slowest": max(e.metrics.get("wall", 0.0) for e in evals)}
+            "slowest": max(e.metrics.get("wall", 0.0) for e in evals),
+            "wall_clock_stops": sum(e.status == "budget" for e in evals)}
         row |= {f"design_{n}": float(best.objectives[n]) for n in names}
         row["design_status"] = best.design_status
         row["hypervolume"] = _hypervolume(Fp, ref)
