@@ -271,6 +271,33 @@ def test_build_errors_are_one_line_and_leave_nothing(tmp_path, case, words):
     assert not (tmp_path / "new").exists(), "a failed build left its output folder"
 
 
+def test_a_compiler_that_hangs_is_stopped_with_its_children(tmp_path):
+    """A 300-state model may compile for minutes: PYIDAPBC_CC_TIMEOUT bounds it, and the
+    stop reaches what the compiler started (cc1, as, ld), not only cc."""
+    cc = tmp_path / "slowcc"
+    pids = tmp_path / "pids"
+    cc.write_text(f"#!/bin/sh\nsleep 300 &\necho $$ $! > {pids}\nwait\n")
+    cc.chmod(0o755)
+    out = tmp_path / "new" / "fmus"
+    t0 = time.time()
+    proc = run("pyidapbc.fmu", "build", str(OSCILLATOR_MO), "--out", str(out),
+               env={"CC": str(cc), "PYIDAPBC_CC_TIMEOUT": "2"}, timeout=120)
+    assert_one_line(proc, "took more than 2 s and was stopped", "PYIDAPBC_CC_TIMEOUT")
+    assert time.time() - t0 < 60
+    assert not (tmp_path / "new").exists()
+    def running(pid: int) -> bool:  # a killed child waits as a zombie for its reaper
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    for pid in map(int, pids.read_text().split()):  # the compiler and its child are gone
+        deadline = time.time() + 5
+        while running(pid) and time.time() < deadline:
+            time.sleep(0.05)
+        assert not running(pid), f"compiler process {pid} outlived the timeout"
+
+
 def test_a_failed_compilation_leaves_no_output_folder(tmp_path):
     out = tmp_path / "a" / "b"
     proc = run("pyidapbc.fmu", "build", str(OSCILLATOR_MO), "--out", str(out),

@@ -11,6 +11,7 @@ import hashlib
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 from functools import cache
 from importlib import resources
@@ -48,24 +49,42 @@ def compiler_timeout() -> float:
     return positive("PYIDAPBC_CC_TIMEOUT", COMPILER_TIMEOUT, float)
 
 
+def _kill_group(proc: subprocess.Popen) -> None:
+    """Kill the compiler and every process it started; reap it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except OSError:
+        pass
+    proc.wait()
+    for pipe in (proc.stdout, proc.stderr):
+        if pipe is not None:
+            pipe.close()
+
+
 def run_compiler(args: list[str], what: str) -> str:
     """Run ``$CC args``; returns its stderr (warnings) or raises a one-line BuildError."""
     cmd = [*compiler(), *args]
     timeout = compiler_timeout()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False,
-                              timeout=timeout)
-    except subprocess.TimeoutExpired:
-        raise BuildError(f"compiling {what} took more than {timeout:g} s and was stopped "
-                         "(set PYIDAPBC_CC_TIMEOUT to allow more)") from None
+    try:  # its own process group: a timeout or Ctrl-C stops cc1, as, ld too, not just cc
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                stdin=subprocess.DEVNULL, text=True, start_new_session=True)
     except OSError as exc:
         raise BuildError(f"compiling {what}: cannot run {cmd[0]} ({exc.strerror})") from None
+    try:
+        _, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        _kill_group(proc)
+        raise BuildError(f"compiling {what} took more than {timeout:g} s and was stopped "
+                         "(set PYIDAPBC_CC_TIMEOUT to allow more)") from None
+    except BaseException:
+        _kill_group(proc)
+        raise
     if proc.returncode != 0:
-        lines = proc.stderr.strip().splitlines()
+        lines = stderr.strip().splitlines()
         first = next((ln for ln in lines if "error" in ln), lines[0] if lines else
                      f"exit status {proc.returncode}")
         raise BuildError(f"compiling {what} failed ({cmd[0]}): {first}")
-    return proc.stderr
+    return stderr
 
 
 @cache
