@@ -105,6 +105,8 @@ def edit_toml(text: str, table: str, key: str, raw: str | None) -> str:
     lines = text.splitlines()
     start = 0
     if table:
+        if f"[{table}]" not in lines:
+            lines += ["", f"[{table}]"]
         start = lines.index(f"[{table}]") + 1
     end = next((i for i in range(start, len(lines)) if lines[i].startswith("[")), len(lines))
     for i in range(start, end):
@@ -611,9 +613,15 @@ def cases() -> list[Case]:
 
     # -- study files against the pydantic schema (pyidapbc.config) ---------------------------
     def study_case(name: str, changes: dict[str, str | None], append: str = "",
-                   base: str = "regulation", extra: tuple[str, ...] = (), **kw: object) -> None:
-        add(f"study schema: {name}", T, lambda t, fx, c=changes, a=append, b=base, e=extra: [
-            str(study_set(t, c, a, b)), "--out", str(t / "o"), "--workers", "1", *e], **kw)
+                   base: str = "regulation", **kw: object) -> None:
+        """A study file with ``changes``; --out and --workers 1 unless the file's own
+        output.dir or search.workers is the bad input."""
+        own = {k.split(".")[0] + "." + k.split(".")[-1] for k in changes}
+        def argv(t: Path, fx: Fixtures, c=changes, a=append, b=base) -> list[str]:
+            out = [] if "output.dir" in own else ["--out", str(t / "o")]
+            workers = [] if "search.workers" in own else ["--workers", "1"]
+            return [str(study_set(t, c, a, b)), *out, *workers]
+        add(f"study schema: {name}", T, argv, **kw)
 
     raw_values = {
         "search.population": ['"64"', "64.5", "true", "1e11", "100000000000", "-1", "0", "[64]",

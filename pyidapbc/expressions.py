@@ -44,6 +44,7 @@ CONSTANTS: dict[str, sympy.Expr] = {"pi": sympy.pi}
 MAX_LENGTH = 10_000  # characters
 MAX_DEPTH = 100  # nested parentheses, calls and powers
 MAX_LOG10 = 300  # largest constant power, in decimal digits
+MAX_EXPONENT = 1000  # largest |exponent| of a power of a variable
 
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*(?:\[[0-9]+(?:,[0-9]+)*\])?"
 _TOKEN = re.compile(
@@ -222,4 +223,35 @@ def parse_expression(text: str, symbols: Mapping[str, sympy.Symbol] | Iterable[s
         raise ExpressionError(f"longer than {MAX_LENGTH} characters")
     table = dict(symbols) if isinstance(symbols, Mapping) else \
         {s: sympy.Symbol(s) for s in symbols}
-    return _Parser(text, table).parse()
+    expr = _Parser(text, table).parse()
+    _check_finite(expr)
+    return expr
+
+
+def _check_finite(expr: sympy.Expr) -> None:
+    """Refuse what no C double can hold: infinite, undefined or complex constants (``log(0)``,
+    ``sqrt(-1)``, ``1e999``, ``exp(exp(exp(1000)))``) and powers of a variable beyond
+    :data:`MAX_EXPONENT` (``q^1e300`` is 0 or inf almost everywhere)."""
+    if expr.has(sympy.zoo, sympy.oo, -sympy.oo, sympy.nan, sympy.I):
+        raise ExpressionError("is not finite and real (a constant in it is infinite, "
+                              "undefined or complex)")
+    for node in sympy.preorder_traversal(expr):
+        if isinstance(node, sympy.Pow) and node.exp.is_number and not node.base.is_number:
+            e = complex(node.exp)
+            if e.imag or abs(e.real) > MAX_EXPONENT:
+                raise ExpressionError(f"the exponent {e.real:g} of {node.base} is beyond "
+                                      f"+-{MAX_EXPONENT}")
+    for node in sympy.preorder_traversal(expr):
+        if node.is_number:
+            _check_constant(node)
+
+
+def _check_constant(node: sympy.Expr) -> None:
+    """A finite real double, or an ExpressionError naming the constant."""
+    try:
+        value = complex(node.evalf(20))
+    except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+        value = complex(math.nan)
+    if not (math.isfinite(value.real) and abs(value.real) < 1e300) or abs(value.imag) > 0:
+        shown = str(node) if len(str(node)) < 60 else str(node)[:57] + "..."
+        raise ExpressionError(f"the constant {shown} is not a finite real number")

@@ -514,6 +514,8 @@ def study_from_args(args: argparse.Namespace) -> Study:
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.out is not None and not args.out.strip():
+        raise UserError("--out: an empty folder name (leave --out out to use output.dir)")
     study = study_from_args(args)
     workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
     out = Path(args.out) if args.out else study.output.dir

@@ -72,6 +72,37 @@ def test_sympy_dictionary_payload_does_not_run(tmp_path: Path) -> None:
     assert not marker.exists()
 
 
+@pytest.mark.parametrize(("expressions", "fragment"), [
+    (["q", "0"], "dictionary.expressions[1]: '0' is identically zero"),
+    (["q", "q - q"], "dictionary.expressions[1]: 'q - q' is identically zero"),
+    (["q", "log(0)"], "dictionary.expressions[1]: cannot parse 'log(0)': is not finite"),
+    (["exp(exp(exp(1000)))"], "dictionary.expressions[0]: cannot parse"),
+])
+def test_sympy_terms_must_be_finite_and_nonzero(tmp_path: Path, expressions: list[str],
+                                                fragment: str) -> None:
+    """Before: log(0) and 1e999 ended in a traceback, 0 and exp(exp(exp(1000))) ran a
+    whole study on a zero or NaN feature."""
+    msg = error_of(study_with(tmp_path, dictionary={"family": "sympy",
+                                                    "expressions": expressions}))
+    assert fragment in msg, msg
+
+
+def test_a_study_file_that_is_not_a_small_regular_file(tmp_path: Path) -> None:
+    """A FIFO blocked the reader forever and /dev/zero filled the memory."""
+    import os
+
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    assert "is not a regular file" in error_of(fifo)
+    assert "is not a regular file" in error_of(Path("/dev/zero"))
+    assert "is a folder" in error_of(tmp_path)
+    big = tmp_path / "big.toml"
+    big.write_text("# comment\n" * 200_000)
+    assert "larger than 1 MiB: not a study file" in error_of(big)
+    long = study_with(tmp_path, name="n" * 201)
+    assert "name: expected at most 200 letters" in error_of(long)
+
+
 def test_state_names_that_are_keywords_or_sympy_names(tmp_path: Path) -> None:
     path = study_with(tmp_path, dictionary={"family": "sympy",
                                             "expressions": ["Q*q", "Q^2", "p**2/2", "sin(q)"]})
@@ -128,6 +159,9 @@ def test_command_line_values_are_validated_like_the_file(tmp_path: Path) -> None
     assert args_of(str(path), "--seed", "7", "--quick").search.seed == 7
     # --dask: the cluster's workers are not this machine's cores
     assert args_of(str(path), "--workers", "1000", "--dask", "tcp://x:1").search.workers == 1000
+    proc = cli(str(path), "--out", "")  # an unset shell variable: was output.dir, silently
+    assert proc.returncode == 2 and proc.stderr.strip() == \
+        "error: --out: an empty folder name (leave --out out to use output.dir)", proc.stderr
     proc = cli(str(path), "--seed", "99999999999999999999")
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
     assert "search.seed (--seed)" in proc.stderr

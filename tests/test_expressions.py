@@ -73,6 +73,15 @@ def test_state_names_are_plain_symbols() -> None:
     ("(" * 200 + "q" + ")" * 200, "nested more than 100 levels"),
     ("-" * 200 + "q", "nested more than 100 levels"),
     ("q" + "+q" * 6000, "longer than 10000 characters"),
+    # no C double holds these: they crashed the study (log(0), 1e999) or ran it on NaN
+    ("log(0)*q", "is not finite and real"),
+    ("sqrt(-1)*q", "is not finite and real"),
+    ("acosh(0.5)*q", "is not finite and real"),
+    ("(-8)^(1/3)*q", "(-1)**(1/3) is not a finite real number"),
+    ("1e999*q", "is not a finite real number"),
+    ("exp(exp(exp(1000)))", "the constant exp(exp(exp(1000))) is not a finite real number"),
+    ("q^1e300", "the exponent 1e+300 of q is beyond +-1000"),
+    ("q^-1e300", "the exponent -1e+300 of q is beyond +-1000"),
 ])
 def test_refusals(text: str, fragment: str) -> None:
     with pytest.raises(ExpressionError) as info:
@@ -84,3 +93,10 @@ def test_unknown_names_are_listed() -> None:
     with pytest.raises(ExpressionError) as info:
         parse_expression("z*q + y", ["q"])
     assert info.value.unknown == ("y", "z")
+
+
+def test_finite_constants_and_moderate_powers_are_kept() -> None:
+    q = sympy.Symbol("q")
+    assert parse_expression("10^299*q", ["q"]) == sympy.Integer(10) ** 299 * q
+    assert parse_expression("log(2) + exp(-q^2) + q^(1/3) + q^-1000", ["q"]) == \
+        sympy.log(2) + sympy.exp(-q**2) + q ** sympy.Rational(1, 3) + q ** -1000

@@ -192,6 +192,8 @@ def test_internal_errors_keep_their_traceback(capsys):
     (["--stop-time", "inf"], ["finite"]),
     (["--stop-time", "-1"], ["> 0"]),  # printed "simulated 0 .. -1.0 s", rc 0
     (["--stop-time", "0"], ["> 0"]),  # was treated as unset
+    (["--stop-time", "1e-300"], ["not a physical time span"]),  # printed the start values
+    (["--stop-time", "1e300"], ["not a physical time span", "1e-09 to 1e+09 s"]),
     (["--input", "u=nan"], ["u=nan", "finite"]),
     (["--input", "u"], ["NAME=NUMBER"]),
     (["--input", "u=1e308", "--stop-time", "5"], ["simulation failed", "fmi2DoStep"]),

@@ -356,6 +356,8 @@ class Expressions(Spec):
                     raise fail(f"{e!r} uses {exc} (the states are {', '.join(states)})",
                                f"[{i}]") from None
                 raise fail(f"cannot parse {e!r}: {exc}", f"[{i}]") from None
+            if expr == 0:
+                raise fail(f"{e!r} is identically zero: not a dictionary term", f"[{i}]")
             for j, other in enumerate(parsed):
                 if _same_function(expr, other, states):
                     raise fail(f"{e!r} duplicates dictionary.expressions[{j}]", f"[{i}]")

@@ -42,8 +42,11 @@ from .tasks import TASKS, TaskConfig
 QUICK_POPULATION = 8
 QUICK_GENERATIONS = 2
 QUICK_MAX_ITER = 5
-_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,199}")  # a folder name
 
+
+#: The largest study file read (a study is a few kB; this bounds what parsing may cost).
+MAX_STUDY_BYTES = 1 << 20
 
 #: Wall seconds per integrator step on a slow, shared machine (10x the ~1e-5 s measured):
 #: ``simulation.time_budget`` below ``max_steps`` times this gets a warning.
@@ -101,8 +104,9 @@ class Study(Section):
     @classmethod
     def _folder_name(cls, name: str) -> str:
         if not _NAME_RE.fullmatch(name):
-            raise fail(f"expected letters, digits, '_', '-' or '.' (used as a folder name), "
-                       f"got {name!r}")
+            shown = name if len(name) <= 60 else f"{name[:40]}... ({len(name)} characters)"
+            raise fail(f"expected at most 200 letters, digits, '_', '-' or '.' (used as a "
+                       f"folder name), got {shown!r}")
         return name
 
     @model_validator(mode="after")
@@ -249,11 +253,18 @@ def load_study(path: str | Path, *, machine: bool = True) -> Study:
     p = Path(path)
     label = str(path)
     try:
-        raw = p.read_bytes()
+        if p.exists() and not p.is_file():  # a folder, FIFO or device: reading could block
+            what = "a folder" if p.is_dir() else "not a regular file"
+            raise ConfigError(label, None, f"is {what}, expected a .toml study file")
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_STUDY_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(label, None, "no such study file") from None
     except OSError as exc:
         raise ConfigError(label, None, f"cannot read the study file: {exc.strerror}") from None
+    if len(raw) > MAX_STUDY_BYTES:
+        raise ConfigError(label, None, f"larger than {MAX_STUDY_BYTES >> 20} MiB: not a study "
+                          "file (they are a few kB)")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

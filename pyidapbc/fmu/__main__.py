@@ -42,6 +42,10 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The stop times ``simulate`` accepts, s: the horizons a study accepts.
+STOP_RANGE = (1e-9, 1e9)
+
+
 def _finite(text: str, label: str, positive: bool = False) -> float:
     """``text`` as a finite number (> 0 if ``positive``); ``label`` names the option."""
     try:
@@ -74,6 +78,9 @@ def _simulate(args: argparse.Namespace) -> None:
 
     stop_arg = None if args.stop_time is None else \
         _finite(args.stop_time, f"--stop-time {args.stop_time}", True)
+    if stop_arg is not None and not STOP_RANGE[0] <= stop_arg <= STOP_RANGE[1]:
+        raise UserError(f"--stop-time {args.stop_time}: {stop_arg:g} s is not a physical time "
+                        f"span (expected {STOP_RANGE[0]:g} to {STOP_RANGE[1]:g} s)")
     timeout = _finite(args.timeout, f"--timeout {args.timeout}", True)
     csv = _csv_target(args.csv) if args.csv else None
     md = read_description(args.fmu)
