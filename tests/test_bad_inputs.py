@@ -26,6 +26,14 @@ FAST = (
     "simulate: --input u=inf", "simulate: --csv in /proc", "simulate: --timeout nan",
     "study: binary", "study: --out in /proc", "study: --workers x",
     "report: missing folder", "export: a file", "viewer: empty folder",
+    # against the pydantic schema and the expression parser
+    "study expressions: __import__", "study expressions: class walk", "study expressions: lambda",
+    "study expressions: log(0)", "study expressions: 1e999", "study expressions: zero",
+    "study schema: search.population = 1e11", "study schema: simulation.n_output = 1e9",
+    "study schema: task.horizon = 1e300", "study schema: search.seed = 4294967296",
+    "study schema: [search.population] table", "study schema: deeply nested inline tables",
+    "study: a FIFO", "study: /dev/zero", "study: --workers 1000",
+    "study: --seed 99999999999999999999", "study: --out ", "simulate: --stop-time 1e-300",
 )
 CASES = {c.name: c for c in bad_inputs.cases()}
 
