@@ -294,7 +294,8 @@ def test_runs_stopped_by_the_wall_clock_are_counted_and_reported(
         return [{k: v for k, v in r.items() if k not in ("seconds", "slowest")} for r in rows]
 
     assert numbers(fine) == numbers(generation())  # the same seed, the same result
-    s = load_study(study_with(tmp_path, simulation__time_budget=1e-9))
+    with pytest.warns(ConfigWarning, match="simulation.time_budget"):
+        s = load_study(study_with(tmp_path, simulation__time_budget=1e-9))
     with caplog.at_level("WARNING", logger="pyidapbc"):
         assert _warn_wall_clock_stops(s, slow) == 4
     assert "4 evaluation(s) were stopped by the wall-clock safety limit simulation.time_budget " \
