@@ -31,8 +31,6 @@ from ..errors import UserError
 from .problem import DesignProblem, Evaluation
 
 if TYPE_CHECKING:
-    from multiprocessing.pool import Pool
-
     from dask.distributed import Client
 
 _WORKER: DesignProblem | None = None
@@ -61,7 +59,7 @@ class Evaluator:
                  dask_address: str | None = None) -> None:
         self.workers = max(1, workers)
         self.dask_address = dask_address
-        self._pool: Pool | None = None
+        self._pool: ProcessPoolExecutor | None = None
         self._client: Client | None = None
         self.local = problem  # serial path, seeds and refinement
 
