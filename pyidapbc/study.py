@@ -407,7 +407,7 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
 
 
 def _thresholds(study: Any) -> Any:
-    from .search.refine import Thresholds
+    from .search.sparse import Thresholds
 
     return Thresholds(study.refine.eps_matching, getattr(study.task, "rho_max", None),
                       getattr(study.task, "closure_max", None), study.search.max_terms,
@@ -419,7 +419,7 @@ def _sparsify(study: Any, evaluator: Any, problem: Any) -> Any:
     (``search.seed_hamiltonian``); None without a seed."""
     import numpy as np
 
-    from .search.refine import sparsify
+    from .search.sparse import sparsify
 
     seeds = problem.seed_vectors(2, np.random.default_rng(study.search.seed))
     if problem.seed_design() is None:

@@ -19,13 +19,8 @@ from pyidapbc.analysis import (
 )
 from pyidapbc.builder import build_problem
 from pyidapbc.search.problem import floquet_radius
-from pyidapbc.search.refine import (
-    Thresholds,
-    _Pass,
-    free_terms,
-    sparsify,
-    term_scores,
-)
+from pyidapbc.search.refine import _Pass
+from pyidapbc.search.sparse import Thresholds, free_terms, sparsify, term_scores
 
 from .conftest import ROOT
 
