@@ -1,136 +1,25 @@
-"""``report.md`` of a study: the settings, the certificate (regulation: stated first, and in
-bold when missing), the selected design's closed forms in LaTeX, its metrics (beside the
-reference numbers a study names in ``[reference]``), the stability analysis (orbits), the
-sign of R_d along the trajectory, the long-run and robustness checks and the figures.
-
-It takes a computed design (:class:`pyidapbc.plots.Shown`): nothing is simulated or parsed
-here.  ``python -m pyidapbc.report RESULTS_DIR`` rebuilds the design of a results folder from
-its numbers and writes the report.
-"""
+"""The sections of report.md, each from a results folder and its computed design."""
 
 from __future__ import annotations
 
-import argparse
-import math
-import sys
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import cli_main
-from .plots import Shown, plot_results, reference
-from .results import Results, load_results
-
-__all__ = ["indefinite_intervals", "latex_forms", "write_report"]
-
-# (file stem, caption); the selected design's figures
-FIGURES: tuple[tuple[str, str], ...] = (
-    ("loss_history", "Objectives per generation (the shown design of each generation)."),
-    ("states_period", "States over one horizon: initial and final values (red dots), the "
-                      "targets (blue)."),
-    ("states_{n}_periods", "States over {n} horizons."),
-    ("control_input", "Control input u(t) over one horizon."),
-    ("eta_sq", "Matching residual ||eta||^2 along the trajectory."),
-    ("rd_min_eig", "Minimum eigenvalue of R_d(x(t)) along the trajectory (indefinite: "
-                   "shaded)."),
-    ("pareto_front", "Pareto front: task vs matching, colour = number of terms."),
-    ("pareto_pairwise", "Pairwise objective panels."),
+from ..plots import Shown, reference
+from ..results import Results
+from .format import (
+    FIGURES,
+    _dict_text,
+    _fmt,
+    _mu,
+    _table,
+    indefinite_intervals,
+    latex_forms,
 )
-PSD_TOL = 1e-12  # eigenvalues above -PSD_TOL count as non-negative
 
 
-# ====================================================================== helpers
-def latex_forms(design: Shown, digits: int = 4) -> dict[str, str]:
-    """``sympy.latex`` of the design's closed forms, floats rounded to ``digits``
-    significant digits: ``H_d``, ``J_d``, ``R_d`` (matrices), ``u``, ``eta``, and the matrix
-    entries as ``J_d[i,j]``, ``R_d[i,j]``."""
-    import sympy as sp
-
-    from .closedform import round_expr
-
-    f = design.forms
-
-    def r(e: Any) -> Any:
-        return round_expr(e, digits)
-
-    out = {"H_d": sp.latex(r(f.H_d)), "J_d": sp.latex(f.J_d.applyfunc(r)),
-           "R_d": sp.latex(f.R_d.applyfunc(r)),
-           "u": sp.latex(r(f.u[0]) if f.u.rows == 1 else f.u.applyfunc(r)),
-           "eta": sp.latex(f.eta.applyfunc(r))}
-    for key, M in (("J_d", f.J_d), ("R_d", f.R_d)):
-        for i in range(M.rows):
-            for j in range(M.cols):
-                out[f"{key}[{i},{j}]"] = sp.latex(r(M[i, j]))
-    return out
-
-
-def indefinite_intervals(t: np.ndarray, lam: np.ndarray,
-                         tol: float = PSD_TOL) -> tuple[float, list[tuple[float, float]]]:
-    """Fraction of ``[t[0], t[-1]]`` and the intervals where ``lam < -tol`` (zero crossings
-    interpolated linearly between samples)."""
-    t = np.asarray(t, dtype=float)
-    v = np.asarray(lam, dtype=float) + tol
-    neg = v < 0
-    if not neg.any() or t.size < 2:
-        return 0.0, []
-
-    def crossing(k: int) -> float:  # zero of v between samples k and k + 1
-        a, b = v[k], v[k + 1]
-        if not (math.isfinite(a) and math.isfinite(b)) or a == b:
-            return float(t[k + 1])
-        return float(t[k] + (t[k + 1] - t[k]) * a / (a - b))
-
-    intervals: list[tuple[float, float]] = []
-    k, n = 0, len(t)
-    while k < n:
-        if not neg[k]:
-            k += 1
-            continue
-        start = float(t[0]) if k == 0 else crossing(k - 1)
-        j = k
-        while j + 1 < n and neg[j + 1]:
-            j += 1
-        end = float(t[-1]) if j == n - 1 else crossing(j)
-        intervals.append((start, end))
-        k = j + 1
-    span = float(t[-1] - t[0])
-    frac = sum(b - a for a, b in intervals) / span if span > 0 else 1.0
-    return frac, intervals
-
-
-def _fmt(v: Any, spec: str = ".4g") -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return format(v, spec) if math.isfinite(v) else str(v)
-    return str(v)
-
-
-def _mu(pairs: Sequence[Sequence[float | None]]) -> str:
-    out = []
-    for re, im in pairs:
-        if re is None:
-            out.append("nan")
-        elif im is None or abs(im) < 1e-12:
-            out.append(f"{re:.4f}")
-        else:
-            out.append(f"{re:.4f}{im:+.4f}i (modulus {abs(complex(re, im)):.4f})")
-    return ", ".join(out) or "—"
-
-
-def _table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    return lines + [""]
-
-
-def _dict_text(d: dict[str, Any]) -> str:
-    return ", ".join(f"{k} = {v}" for k, v in d.items()) or "—"
-
-
-# ====================================================================== sections
 def _settings(results: Results) -> list[str]:
     s = results.study_dict
     task, dic, search = s.get("task", {}), s.get("dictionary", {}), s.get("search", {})
@@ -474,53 +363,3 @@ def _figures(results: Results, design: Shown, figdir: Path) -> list[str]:
     if not found:
         lines += ["No figures (run `python -m pyidapbc.viewer RESULTS_DIR --save`).", ""]
     return lines
-
-
-# ====================================================================== entry points
-def write_report(results: Results, design: Shown, figdir: Path | None = None) -> Path:
-    """Write ``results.dir/report.md`` for the computed ``design``; returns its path."""
-    figdir = figdir or results.dir / "figures"
-    cert = results.summary.get("certificate")
-    status = ""
-    if cert is not None:
-        status = " — certified" if cert.get("certified") else " — **NOT CERTIFIED**"
-    lines = [f"# IDA-PBC study report: {results.name}{status}", "",
-             str(results.study_dict.get("description", "")), ""]
-    lines += _certificate(results)
-    lines += _settings(results)
-    lines += _closed_forms(results, design)
-    lines += _metrics(results, design)
-    lines += _stability(results)
-    lines += _designs(results)
-    lines += _long_run(results)
-    lines += _damping(results, design)
-    lines += _figures(results, design, figdir)
-    path = results.dir / "report.md"
-    tmp = path.with_name(".report.md.tmp")
-    tmp.write_text("\n".join(lines).rstrip() + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
-
-
-def report_folder(results_dir: str | Path, plots: bool = True) -> Path:
-    """Rebuild the selected design of a results folder from its numbers, draw its figures
-    (``plots``) and write ``report.md``."""
-    with load_results(results_dir) as results:
-        design = results.shown("selected")
-        if plots:
-            plot_results(results, design, results.dir / "figures")
-        return write_report(results, design)
-
-
-@cli_main
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pyidapbc.report", description=__doc__)
-    p.add_argument("results", help="results folder of a study")
-    p.add_argument("--no-plots", action="store_true", help="link existing figures only")
-    args = p.parse_args(argv)
-    print(report_folder(args.results, plots=not args.no_plots))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

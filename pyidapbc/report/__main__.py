@@ -1,0 +1,7 @@
+"""``python -m pyidapbc.report RESULTS_DIR``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

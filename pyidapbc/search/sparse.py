@@ -1,0 +1,197 @@
+"""Sparse, stable designs (issue 15): thresholds of a good design and the sequentially
+thresholded refinement that aims at the fewest terms meeting them."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..matching import _Assembly
+from .evaluator import Evaluator
+from .problem import DesignProblem, Evaluation
+from .refine import (
+    BACKTRACK,
+    CLOSURE_PASSES,
+    CLOSURE_STEP,
+    FloatArray,
+    Progress,
+    _pass,
+)
+
+log = logging.getLogger("pyidapbc.refine")
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """What a *good* design meets: matching ``J_mc <= eps_matching``, the task's
+    requirements and ``J_task <= max_task``, ``rho <= rho_max`` (orbital stability),
+    ``closure <= closure_max`` and at most ``max_terms`` active terms (None: not
+    required)."""
+
+    eps_matching: float
+    rho_max: float | None = None
+    closure_max: float | None = None
+    max_terms: int | None = None
+    max_task: float | None = None
+
+    def meets(self, e: Evaluation, terms: bool = True) -> bool:
+        if not e.feasible or not e.objectives["matching"] <= self.eps_matching:
+            return False
+        if self.max_task is not None and not e.objectives["task"] <= self.max_task:
+            return False
+        if self.rho_max is not None and not e.metrics.get("rho", math.nan) <= self.rho_max:
+            return False
+        if self.closure_max is not None and \
+                not e.metrics.get("closure", math.nan) <= self.closure_max:
+            return False
+        return not (terms and self.max_terms is not None
+                    and e.objectives["complexity"] > self.max_terms)
+
+
+@dataclass
+class Sparsified:
+    """The path of :func:`sparsify`: every refined design, fewest terms last; ``best`` the
+    sparsest one meeting the thresholds (by task among equally sparse), else None."""
+
+    path: list[Evaluation]
+    best: Evaluation | None
+    iterations: int
+    evaluations: int
+
+
+def free_terms(problem: DesignProblem, theta: FloatArray, masks: np.ndarray) -> np.ndarray:
+    """The coefficients that the matching rows do not see at the design ``theta``: zero
+    columns of the matching Jacobian on the region sample (with every coefficient active).
+    Switching them on keeps the design matched to first order, so they widen the matched set
+    the refinement moves in (for the microactuator: the charge-only terms of ``H_d`` while
+    ``J_d`` couples no position to the charge, and every ``R_d`` term of the actuated row)."""
+    tgt = problem.target
+    everything = np.arange(tgt.n_params)
+    chart_all = _Assembly(tgt, problem.sample, everything[everything < tgt.n_terms],
+                          everything[everything >= tgt.n_terms] - tgt.n_terms)
+    th = np.where(masks, theta, 0.0)
+    JH, JJ = chart_all.jacobian(th[:tgt.n_terms], th[tgt.n_terms:])
+    C = np.hstack([JH, JJ])
+    scale = max(float(np.max(np.abs(C), initial=0.0)), 1e-300)
+    return np.max(np.abs(C), axis=0) <= 1e-12 * scale
+
+
+def term_scores(problem: DesignProblem, theta: FloatArray) -> FloatArray:
+    """How much each coefficient contributes on the region sample: ``|xi_k|`` times the RMS
+    of its feature (of the feature's gradient for ``H_d``, which enters through
+    ``grad H_d``)."""
+    S = problem.sample
+    tgt = problem.target
+    T = tgt.n_terms
+    grad_rms = np.sqrt(np.mean(np.sum(S.dPhi ** 2, axis=2), axis=0))
+    feat_rms = np.sqrt(np.mean(S.Phi ** 2, axis=0))
+    blocks = tgt.n_params // T
+    scale = np.concatenate([grad_rms] + [feat_rms] * (blocks - 1))
+    return np.abs(theta) * scale
+
+
+def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: Thresholds,
+             progress: Progress | None = None, label: str = "sparse", grow: bool = True,
+             max_rounds: int = 40, max_iter: int | None = None) -> Sparsified:
+    """Fewest terms meeting ``thresholds``, by sequentially thresholded refinement (STLSQ
+    with the closed loop in it): refine (SLSQP on the matched set with ``rho <= rho_max``),
+    then remove the weakest terms (:func:`term_scores`; half the excess over
+    ``max_terms`` at a time, then one by one), match the pruned design again by the inner
+    problem, and refine again; a removal that loses the matching is retried on the next
+    weakest single term, up to the strongest, and once the design is good a removal whose
+    refinement is not good is undone and the next tried (at most :data:`BACKTRACK`).
+    ``grow``: first switch on the :func:`free_terms` of the start."""
+    problem = evaluator.local
+    genome = problem.genome
+    eps = config.eps_matching
+    thr = config.prune_threshold
+    theta, masks, learned = genome.decode(start.vector)
+    if grow:
+        masks = masks | free_terms(problem, theta, masks)
+        theta = np.where(masks, theta, 0.0)
+    v = genome.encode(theta, masks, learned)
+    path: list[Evaluation] = []
+    iterations = evaluations = 0
+    it_cap = max_iter if max_iter is not None else config.max_iter
+    counts = {"iterations": 0, "evaluations": 0}
+
+    def refined(v: np.ndarray) -> Evaluation:
+        """One round's refinement: a pass on the task (and rho), then, when the orbit does
+        not close, passes with the closure constraint tightened by CLOSURE_STEP per pass
+        (by 2 after a pass that does not reach it) down to closure_max (continuation: SLSQP
+        seldom finds the final feasible set from a far start; a pass that finds no feasible
+        point returns its start)."""
+        e, nit, ns = _pass(evaluator, v, config, progress, label, thresholds.rho_max, it_cap)
+        counts["iterations"] += nit
+        counts["evaluations"] += ns
+        cmax = thresholds.closure_max
+        step, misses = CLOSURE_STEP, 0
+        for _ in range(CLOSURE_PASSES):
+            closure = e.metrics.get("closure", math.inf)
+            if e.failed or cmax is None or not cmax < closure < math.inf:
+                break
+            goal = max(cmax, step * closure)
+            c, nit, ns = _pass(evaluator, e.vector, config, progress, label, thresholds.rho_max,
+                               it_cap, goal)
+            counts["iterations"] += nit
+            counts["evaluations"] += ns
+            if not c.failed and c.metrics.get("closure", math.inf) <= goal:
+                e, step, misses = c, CLOSURE_STEP, 0
+            else:  # a smaller step when this one does not reach; two misses end it
+                step, misses = 0.5, misses + 1
+                if misses >= 2:
+                    break
+        return e
+
+    e = refined(v)
+    rounds = 1
+    while not e.failed and rounds < max_rounds:
+        path.append(e)
+        theta, masks, learned = genome.decode(e.vector)
+        masks = masks & (np.abs(theta) >= thr)
+        n = int(np.count_nonzero(masks))
+        if n <= 1:
+            break
+        good_now = thresholds.meets(e, terms=False)
+        if thresholds.max_terms is not None and n <= thresholds.max_terms and not good_now:
+            break  # pruning further will not bring back what is already lost
+        excess = n - thresholds.max_terms if thresholds.max_terms is not None else 0
+        k = max(1, excess // 2)
+        order = [i for i in np.argsort(term_scores(problem, np.where(masks, theta, 0.0)))
+                 if masks[i]]
+        # removals to try: the weakest k, then single terms from the weakest up; once the
+        # design is good, a removal whose refinement is not good is undone and the next one
+        # tried (at most BACKTRACK), so that pruning never trades a good design for a bad one
+        nxt: Evaluation | None = None
+        tries = 0
+        for attempt in range(len(order) - k + 1):
+            drop = order[:k] if attempt == 0 else [order[k - 1 + attempt]]
+            keep = masks.copy()
+            keep[drop] = False
+            pruned = problem.evaluate(genome.encode(np.where(keep, theta, 0.0), keep, learned))
+            counts["evaluations"] += 1
+            if not (pruned.feasible and pruned.objectives["matching"] <= eps):
+                continue  # the removal loses the matching
+            cand = refined(pruned.vector)
+            rounds += 1
+            if not cand.failed and (not good_now or thresholds.meets(cand, terms=False)):
+                nxt = cand
+                break
+            tries += 1
+            if tries >= BACKTRACK or rounds >= max_rounds:
+                break
+        if nxt is None:
+            break
+        e = nxt
+    else:
+        if not e.failed:
+            path.append(e)
+    iterations, evaluations = counts["iterations"], counts["evaluations"] + evaluations
+    good = [e for e in path if thresholds.meets(e)]
+    best = min(good, key=lambda e: (e.objectives["complexity"], e.objectives["task"])) \
+        if good else None
+    return Sparsified(path, best, iterations, evaluations)
