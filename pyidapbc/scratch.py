@@ -11,15 +11,14 @@ partial files written beside their final name.
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
-import signal
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 PREFIX = "pyidapbc-"
-_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def pid_alive(pid: int) -> bool:
@@ -65,19 +64,21 @@ def scratch_dir(kind: str, dir: str | Path | None = None) -> Iterator[Path]:
     """A fresh temporary folder (in ``dir``, default the system's), removed on exit."""
     root = Path(dir) if dir is not None else Path(tempfile.gettempdir())
     sweep(root)
-    # SIGINT/SIGTERM held back from creating the folder until its removal is armed: a
-    # signal raised in between (the handlers raise) would leave the folder behind
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+    # the folder is named before it is made and its removal armed before the mkdir: a signal
+    # whose handler raises (SIGINT, SIGTERM) at any point leaves nothing behind (blocking the
+    # signal would not do: another thread of the process would take it)
+    path: Path | None = None
     try:
-        path = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{kind}-{os.getpid()}-", dir=root))
-    except BaseException:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        raise
-    try:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        while path is None:
+            path = root / f"{PREFIX}{kind}-{os.getpid()}-{secrets.token_hex(8)}"
+            try:
+                path.mkdir(mode=0o700)
+            except FileExistsError:  # someone else's (a 64-bit name clash): not ours to remove
+                path = None
         yield path
     finally:
-        shutil.rmtree(path, ignore_errors=True)
+        if path is not None:
+            shutil.rmtree(path, ignore_errors=True)
 
 
 def partial_prefix(name: str) -> str:

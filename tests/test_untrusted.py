@@ -603,9 +603,11 @@ def test_scratch_folders_of_killed_processes_are_swept(tmp_path):
 
 
 def test_a_signal_right_after_the_scratch_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
-    """SIGTERM between mkdtemp and the cleanup (what a loaded machine hit in a fresh-clone run
-    of test_sigterm_during_a_build_leaves_no_temporary_folder) still removes the folder."""
-    import tempfile
+    """SIGTERM right after the scratch folder is made (what a loaded machine hit in a
+    fresh-clone run of test_sigterm_during_a_build_leaves_no_temporary_folder), in a process
+    with other threads (which take a signal the main thread blocks), leaves nothing."""
+    import threading
+    from pathlib import Path
 
     from pyidapbc import scratch
 
@@ -615,18 +617,22 @@ def test_a_signal_right_after_the_scratch_folder_is_made_leaves_nothing(tmp_path
     def handler(signum, frame):
         raise Stop
 
-    real = tempfile.mkdtemp
+    real = Path.mkdir
 
-    def mkdtemp_then_signal(*args, **kwargs):
-        path = real(*args, **kwargs)
+    def mkdir_then_signal(self, *args, **kwargs):
+        real(self, *args, **kwargs)
         os.kill(os.getpid(), signal.SIGTERM)
-        return path
 
+    done = threading.Event()
+    other = threading.Thread(target=done.wait, daemon=True)
+    other.start()
     old = signal.signal(signal.SIGTERM, handler)
     try:
-        monkeypatch.setattr(scratch.tempfile, "mkdtemp", mkdtemp_then_signal)
+        monkeypatch.setattr(Path, "mkdir", mkdir_then_signal)
         with pytest.raises(Stop), scratch.scratch_dir("build", tmp_path):
-            time.sleep(1.0)  # not reached: the signal is delivered when the cleanup is armed
+            time.sleep(1.0)  # not reached: the handler raises as soon as the folder exists
     finally:
+        monkeypatch.undo()
         signal.signal(signal.SIGTERM, old)
+        done.set()
     assert list(tmp_path.iterdir()) == []
