@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from .control import symbolic_law
 from .errors import UserError
 from .fmu.build import build_model
-from .fmu.frontend import Experiment, SymbolicModel, Variable
+from .fmu.causal import Assign, Program
+from .fmu.frontend import Experiment, LazyExprs, SymbolicModel, Variable
 from .search.problem import DesignProblem
 from .ssp import closed_loop_start, write_ssp
 
@@ -69,18 +69,29 @@ def coefficient_names(param_names: list[str], reserved: set[str]) -> list[str]:
 # -- the symbolic controller ---------------------------------------------------------------------
 @dataclass
 class ControllerSymbols:
-    """The controller's closed forms in the state and coefficient symbols."""
+    """The controller's closed forms in the state and coefficient symbols, as a program of
+    small steps (``dH_d/dx_i``, ``J_d - R_d`` entries, ``f_d``, ``f_d - f``, ``u``, ``eta``):
+    the code generator differentiates and prints each step on its own, never the expanded
+    products of the coefficient symbols."""
 
     states: list[sp.Symbol]
     coefficients: dict[str, tuple[sp.Symbol, float, str]]  # FMI name -> (symbol, value, term)
     H_d: sp.Expr
-    u: sp.Matrix
-    eta: sp.Matrix
+    steps: list[Assign]  # intermediate steps, in evaluation order
+    u: list[sp.Expr]  # in the step symbols
+    eta: list[sp.Expr]  # in the step symbols
+
+    def explicit(self, e: sp.Expr) -> sp.Expr:
+        """``e`` (in the step symbols) in the state and coefficient symbols only."""
+        for step in reversed(self.steps):
+            e = sp.sympify(e).xreplace({step.target: step.expr})
+        return e
 
 
 def controller_symbols(problem: DesignProblem) -> ControllerSymbols:
-    """``H_d``, ``u = g^+ (f_d - f)`` and ``eta`` with one symbol per active coefficient
-    (the one assembly of ``TargetSystem.to_sympy`` with symbols for the numbers)."""
+    """``H_d``, ``u = g^+ (f_d - f)`` and ``eta = (I - g g^+)(f_d - f)`` with one symbol per
+    active coefficient (the one assembly of ``TargetSystem.to_sympy`` with symbols for the
+    numbers), as steps (see :class:`ControllerSymbols`)."""
     target, plant = problem.target, problem.plant
     syms = list(plant.symbolic.x)
     names = target.param_names
@@ -95,11 +106,33 @@ def controller_symbols(problem: DesignProblem) -> ControllerSymbols:
         if masks[i]:
             coefficients[name] = (c, float(theta[i]), names[i])
     H, J, R = target.to_sympy(syms, coefficients=symbols)
-    dH = sp.Matrix([H]).jacobian(syms).T
-    f_d = (J - R) * dH
     f, g = plant.symbolic_f_g(numeric=True)
-    u, eta = symbolic_law(f, g, f_d)
-    return ControllerSymbols(syms, coefficients, H, u, eta)
+    n = len(syms)
+    steps: list[Assign] = []
+
+    def step(name: str, expr: sp.Expr) -> sp.Expr:
+        expr = sp.sympify(expr)
+        if expr.is_Number or expr.is_Symbol:
+            return expr
+        s = sp.Dummy(name, real=True)
+        steps.append(Assign(s, expr))
+        return s
+
+    dH = [step(f"dH{i}", sp.diff(H, x)) for i, x in enumerate(syms)]
+    JR = [[step(f"JR{i}_{j}", J[i, j] - R[i, j]) for j in range(n)] for i in range(n)]
+    r = [step(f"r{i}", sp.Add(*[JR[i][j] * dH[j] for j in range(n)]) - f[i])
+         for i in range(n)]
+    g = sp.Matrix(g)
+    constant = not (g.free_symbols & set(syms))
+    g_plus = (g.T * g).inv() * g.T
+    P = sp.eye(n) - g * g_plus
+    g_plus = g_plus.applyfunc(sp.expand if constant else sp.cancel)
+    P = P.applyfunc(sp.expand if constant else sp.cancel)
+    u = [sp.Add(*[g_plus[k, i] * r[i] for i in range(n) if g_plus[k, i] != 0])
+         for k in range(g.cols)]
+    eta = [step(f"eta{i}", sp.Add(*[P[i, j] * r[j] for j in range(n) if P[i, j] != 0]))
+           for i in range(n)]
+    return ControllerSymbols(syms, coefficients, H, steps, u, eta)
 
 
 def controller_model(problem: DesignProblem, name: str = CONTROLLER_NAME,
@@ -111,7 +144,8 @@ def controller_model(problem: DesignProblem, name: str = CONTROLLER_NAME,
     outputs_expr = {v.name: cs.u[i] for i, v in enumerate(plant.inputs)}
     outputs_expr["H_d"] = cs.H_d
     outputs_expr["eta_sq"] = sum((e**2 for e in cs.eta), sp.Integer(0))
-    used = set().union(*(sp.sympify(e).free_symbols for e in outputs_expr.values()))
+    used = set().union(*(sp.sympify(e).free_symbols for e in outputs_expr.values()),
+                       *(s.expr.free_symbols for s in cs.steps))
     inputs = []
     for i, v in enumerate(plant.states):
         if v.symbol not in used:
@@ -131,6 +165,7 @@ def controller_model(problem: DesignProblem, name: str = CONTROLLER_NAME,
                                      "eta = (I - g g^+)(f_d - f)")]
     parameters = [Variable(n, "parameter", description=term, start=value)
                   for n, (_, value, term) in cs.coefficients.items()]
+    program = Program(cs.steps + [Assign(v.symbol, outputs_expr[v.name]) for v in outputs])
     exp = plant.experiment
     experiment = Experiment(0.0, float(problem.task.horizon), exp.step_size, exp.tolerance)
     return SymbolicModel(
@@ -140,8 +175,8 @@ def controller_model(problem: DesignProblem, name: str = CONTROLLER_NAME,
         source=Path(f"{name}.idapbc"),
         parameters=parameters, calculated_parameters=[], states=[], inputs=inputs,
         outputs=outputs, locals=[], derivatives={},
-        output_exprs={v.name: outputs_expr[v.name] for v in outputs},
-        local_exprs={}, parameter_exprs={}, experiment=experiment)
+        output_exprs=LazyExprs(program.explicit(), {v.name: v.symbol for v in outputs}),
+        local_exprs={}, parameter_exprs={}, experiment=experiment, program=program)
 
 
 # -- the export ----------------------------------------------------------------------------

@@ -15,6 +15,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import os
 import shlex
 import signal
 import sys
@@ -135,6 +136,45 @@ def _certificate_options(study: Any, robustness: bool) -> Any:
                               robustness=c.robustness if robustness else 0.0)
 
 
+class Clock:
+    """Wall and CPU seconds per phase for ``timings.json``.  CPU counts this process, the
+    programs it waited for (the C compiler) and the evaluation workers (``workers``: a
+    callable returning their CPU seconds so far)."""
+
+    def __init__(self) -> None:
+        self.phases: dict[str, dict[str, float]] = {}
+        self.workers: Any = None
+        self.start = time.perf_counter()
+        self.cpu0 = self.cpu()
+
+    def cpu(self) -> float:
+        t = os.times()
+        own = t.user + t.system + t.children_user + t.children_system
+        return own + (self.workers() if self.workers is not None else 0.0)
+
+    def begin(self) -> tuple[float, float]:
+        return time.perf_counter(), self.cpu()
+
+    def end(self, name: str, since: tuple[float, float], **extra: float) -> None:
+        """Record phase ``name``, begun at ``since`` (:meth:`begin`)."""
+        self.phases[name] = {"seconds": time.perf_counter() - since[0],
+                             "cpu": self.cpu() - since[1], **extra}
+
+    @contextlib.contextmanager
+    def phase(self, name: str) -> Iterator[dict[str, float]]:
+        """Time the block as phase ``name``; the yielded dict takes extra counters."""
+        since = self.begin()
+        entry: dict[str, float] = {}
+        try:
+            yield entry
+        finally:
+            self.end(name, since, **entry)
+
+    def total(self) -> None:
+        self.phases["total"] = {"seconds": time.perf_counter() - self.start,
+                                "cpu": self.cpu() - self.cpu0}
+
+
 #: The phase a run is in (named when it is interrupted).
 PHASE = ["setup"]
 
@@ -229,8 +269,9 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
 
     t_start = time.perf_counter()
     started = time.time()
-    phases: dict[str, dict[str, float]] = {}
+    clock = Clock()
     PHASE[0] = "setup"
+    setup = clock.begin()
     identity = study_identity(study)
     checkpoint = out / CHECKPOINT
     state = load_checkpoint(out, identity) if resume else None  # refuse early, one line
@@ -249,7 +290,9 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
         with _evaluator(Evaluator(problem, workers, dask), dask) as evaluator:
             from . import results
 
+            clock.workers = evaluator.worker_cpu
             results.write_study_copy(out, study)
+            clock.end("setup", setup)
             bar = Progress("search", study.search.generations, state.generation if state else 0)
             counters = {"evaluations_run": 0, "generations_run": 0}
             history: list[dict] = list(state.history) if state else []
@@ -262,29 +305,26 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 results.write_history(out, history)
 
             PHASE[0] = "search"
-            result = search(problem, study.search.algorithm,
-                            ("n_gen", study.search.generations),
-                            population=study.search.population, seed=study.search.seed,
-                            evaluator=evaluator, checkpoint=checkpoint,
-                            resume=state is not None, identity=identity, callback=progress)
-            bar.close()
+            with clock.phase("search") as entry:
+                result = search(problem, study.search.algorithm,
+                                ("n_gen", study.search.generations),
+                                population=study.search.population, seed=study.search.seed,
+                                evaluator=evaluator, checkpoint=checkpoint,
+                                resume=state is not None, identity=identity, callback=progress)
+                bar.close()
+                entry["evaluations"] = result.evaluations + len(result.front)
             t_search = time.perf_counter() - t_start
-            phases["search"] = {"seconds": t_search, "evaluations": result.evaluations
-                                + len(result.front)}
-            t_refine = time.perf_counter()
             front = result.front
-            results.write_pareto(out, problem, front)
-            results.write_history(out, result.history)
             PHASE[0] = "refinement"
-            refined, candidates = _refine(study, evaluator, front)
-            phases["refinement"] = {
-                "seconds": time.perf_counter() - t_refine,
-                "evaluations": sum(r.evaluations for k, r in refined.items()
-                                   if k == _first_name(refined, r))}
+            with clock.phase("refinement") as entry:
+                results.write_pareto(out, problem, front)
+                results.write_history(out, result.history)
+                refined, candidates = _refine(study, evaluator, front)
+                entry["evaluations"] = sum(r.evaluations for k, r in refined.items()
+                                           if k == _first_name(refined, r))
             PHASE[0] = "certification"
-            t0 = time.perf_counter()
-            selected, certificate = _choose(study, problem, candidates)
-            phases["certificate"] = {"seconds": time.perf_counter() - t0}
+            with clock.phase("certificate"):
+                selected, certificate = _choose(study, problem, candidates)
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
@@ -302,24 +342,23 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             if problem.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
                 PHASE[0] = "analysis"
                 t0 = time.perf_counter()
-                a = selected.analyze()
+                with clock.phase("analysis"):
+                    a = selected.analyze()
                 extra["analysis"] = a
-                phases["analysis"] = {"seconds": time.perf_counter() - t0}
                 log.info("analysis: multipliers %s (%s); corrected orbit T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],
                          a["stability"], a["corrected_orbit"]["T"],
                          a["corrected_orbit"]["residual"], time.perf_counter() - t0)
             extra["seconds"] = time.perf_counter() - t_start
-            t0 = time.perf_counter()
-            summary = results.write_summary(out, study, selected, extra)
-            phases["summary"] = {"seconds": time.perf_counter() - t0}
+            with clock.phase("summary"):
+                summary = results.write_summary(out, study, selected, extra)
             if folder is not None:
                 folder.write_manifest(started)
             PHASE[0] = "figures and export"
             _figures_report_export(out, selected, folder.out if folder is not None else out,
-                                   phases)
-            phases["total"] = {"seconds": time.perf_counter() - t_start}
-            _write_phases(out, phases)
+                                   clock)
+            clock.total()
+            _write_phases(out, clock.phases)
             if folder is not None:
                 PHASE[0] = "commit"
                 folder.commit()
@@ -403,44 +442,41 @@ def _first_name(refined: dict[str, Any], r: Any) -> str:
 
 
 def _write_phases(out: Path, phases: dict) -> None:
-    """``timings.json``: wall seconds (and plant simulations where counted) per phase, for
-    ``benchmarks/study_targets.py``."""
+    """``timings.json``: wall and CPU seconds (and plant simulations where counted) per
+    phase, for ``benchmarks/study_targets.py``."""
     (out / "timings.json").write_text(json.dumps(phases, indent=1) + "\n", encoding="utf-8")
 
 
 def _figures_report_export(out: Path, selected: Any, final: Path,
-                           phases: dict[str, dict[str, float]] | None = None) -> None:
+                           clock: Clock | None = None) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
-    run.  Seconds per phase go into ``phases``."""
+    run.  Seconds per phase go into ``clock``."""
     from .plots import plot_results
     from .report import write_report
     from .results import load_results
 
-    phases = {} if phases is None else phases
+    clock = clock or Clock()
     t0 = time.perf_counter()
     try:
-        results = load_results(out)
-        view = selected.shown()
-        plot_results(results, view, out / "figures")
-        phases["figures"] = {"seconds": time.perf_counter() - t0}
-        t1 = time.perf_counter()
-        path = write_report(results, view)
-        phases["report"] = {"seconds": time.perf_counter() - t1}
+        with clock.phase("figures"):
+            results = load_results(out)
+            view = selected.shown()
+            plot_results(results, view, out / "figures")
+        with clock.phase("report"):
+            path = write_report(results, view)
     except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
         log.warning("figures/report not written: %s", exc)
         return
     log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
              time.perf_counter() - t0)
-    t0 = time.perf_counter()
     try:
-        ssp = selected.to_ssp(out / "export")
-        selected.write_closed_forms(out / "export")
+        with clock.phase("exports"):
+            ssp = selected.to_ssp(out / "export")
+            selected.write_closed_forms(out / "export")
     except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
         log.warning("controller FMU/SSP not written: %s", exc)
         return
-    finally:
-        phases["exports"] = {"seconds": time.perf_counter() - t0}
     log.info("controller FMU and SSP in %s", final / ssp.parent.name)
 
 

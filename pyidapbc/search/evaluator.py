@@ -13,6 +13,7 @@ import os
 import signal
 from collections.abc import Sequence
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 
@@ -79,6 +80,18 @@ class Evaluator:
         if self._client is not None:
             self._client.close()
             self._client = None
+
+    def worker_cpu(self) -> float:
+        """CPU seconds the worker processes have used so far (Linux ``/proc``; 0 elsewhere
+        and for Dask), for the per-phase timings of a study."""
+        total = 0.0
+        for proc in getattr(self._pool, "_pool", None) or []:
+            try:
+                fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return total
 
     def map(self, vectors: Sequence[np.ndarray], inner: bool | None = None) -> list[Evaluation]:
         """Evaluate in order; ``inner`` overrides ``search.inner_least_squares``."""
