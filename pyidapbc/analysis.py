@@ -38,7 +38,7 @@ import sympy as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import DOP853
 
-from .closedform import closed_forms
+from .closedform import ClosedForms, closed_forms
 
 if TYPE_CHECKING:
     from .closed_loop import ClosedLoop
@@ -74,10 +74,13 @@ MAX_STEPS = 20_000  # integrator steps per integration: a smooth orbit needs a f
 
 
 # ================================================================ the closed loop in closed form
-def closed_loop_field(plant: Plant, target: TargetSystem) -> sp.Matrix:
+def closed_loop_field(plant: Plant, target: TargetSystem,
+                      forms: ClosedForms | None = None) -> sp.Matrix:
     """``F(x) = f(x) + g(x) u(x)`` ``(n, 1)``, ``u = g^+ (f_d - f)`` [statefeedback], in the
-    plant's state symbols with parameters substituted (equal to ``f_d - eta``)."""
-    forms = closed_forms(plant, target)
+    plant's state symbols with parameters substituted (equal to ``f_d - eta``); ``forms``:
+    the design's closed forms when already computed."""
+    if forms is None:
+        forms = closed_forms(plant, target)
     f, g = plant.symbolic_f_g()
     return sp.Matrix(f + g * forms.u)
 
@@ -440,7 +443,7 @@ def _phase_index(problem: DesignProblem, F0: FloatArray) -> int:
 
 
 def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
-            rtol: float = 1e-10) -> dict[str, Any]:
+            rtol: float = 1e-10, forms: ClosedForms | None = None) -> dict[str, Any]:
     """Stability analysis of one design [section 4.2.1], JSON-ready (non-finite -> None).
 
     At the design's ``x0`` over the study horizon ``T`` (the near-periodic orbit, as in the
@@ -450,11 +453,13 @@ def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
     ``"failed"`` if the integration failed); ``corrected_orbit`` from
     :func:`differential_correction` with the study's momentum state fixed (``p(0)``);
     ``metrics``: ``closure`` ``||x(T) - x0||`` and ``period_drift`` over ``n_periods``.
+    ``forms``: the design's closed forms (:meth:`pyidapbc.design.Design.closed_forms`) when
+    already computed.
     """
     x0 = problem.set_design(np.asarray(vector, dtype=float))
     T = float(problem.task.horizon)
     names = list(problem.state_names)
-    field_, Df = lambdify_field(closed_loop_field(problem.plant, problem.target),
+    field_, Df = lambdify_field(closed_loop_field(problem.plant, problem.target, forms),
                                 problem.plant.symbolic.x)
     F0 = field_(x0)
     out: dict[str, Any] = {"horizon": T}

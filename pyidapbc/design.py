@@ -136,6 +136,22 @@ class Design:
         x = np.array([float(x0[s]) for s in problem.state_names])
         return cls(problem, theta, masks, x, label)
 
+    def portable(self) -> dict[str, Any]:
+        """What rebuilds this design in another process's copy of its problem (an evaluation
+        worker's, :meth:`in_problem`): the numbers, the label and the closed forms when they
+        are computed (so that they are computed once)."""
+        return {"theta": self.theta, "masks": self.masks, "x0": self.x0, "label": self.label,
+                "forms": self._cache.get("forms")}
+
+    @classmethod
+    def in_problem(cls, problem: DesignProblem, portable: dict[str, Any]) -> Design:
+        """The design of :meth:`portable` in ``problem``."""
+        d = cls(problem, portable["theta"], portable["masks"], portable["x0"],
+                portable["label"])
+        if portable.get("forms") is not None:
+            d._cache["forms"] = portable["forms"]
+        return d
+
     # -- the design in its problem ---------------------------------------------------------------
     def load(self) -> DesignProblem:
         """Put the coefficients into ``problem.target`` (unclipped); returns the problem."""
@@ -231,7 +247,9 @@ class Design:
         if "analysis" not in self._cache:
             from .analysis import analyze
 
-            self._cache["analysis"] = analyze(self.problem, self.vector_unclipped())
+            forms = self.closed_forms()  # computed once: the summary and exports share them
+            self._cache["analysis"] = analyze(self.problem, self.vector_unclipped(),
+                                              forms=forms)
         return self._cache["analysis"]
 
     def shown(self, index: int | None = None, tag: str = "",

@@ -147,32 +147,43 @@ class Clock:
         self.start = time.perf_counter()
         self.cpu0 = self.cpu()
 
-    def cpu(self) -> float:
-        t = os.times()
-        own = t.user + t.system + t.children_user + t.children_system
-        return own + (self.workers() if self.workers is not None else 0.0)
+    def cpu(self, workers: bool = True) -> float:
+        """CPU seconds so far: this process and the programs it waited for, and the workers
+        unless ``workers`` is false."""
+        own = own_cpu()
+        return own + (self.workers() if workers and self.workers is not None else 0.0)
 
-    def begin(self) -> tuple[float, float]:
-        return time.perf_counter(), self.cpu()
+    def begin(self, workers: bool = True) -> tuple[float, float]:
+        return time.perf_counter(), self.cpu(workers)
 
-    def end(self, name: str, since: tuple[float, float], **extra: float) -> None:
-        """Record phase ``name``, begun at ``since`` (:meth:`begin`)."""
+    def end(self, name: str, since: tuple[float, float], workers: bool = True,
+            **extra: float) -> None:
+        """Record phase ``name``, begun at ``since`` (:meth:`begin` with the same
+        ``workers``)."""
         self.phases[name] = {"seconds": time.perf_counter() - since[0],
-                             "cpu": self.cpu() - since[1], **extra}
+                             "cpu": self.cpu(workers) - since[1], **extra}
 
     @contextlib.contextmanager
-    def phase(self, name: str) -> Iterator[dict[str, float]]:
-        """Time the block as phase ``name``; the yielded dict takes extra counters."""
-        since = self.begin()
+    def phase(self, name: str, workers: bool = True) -> Iterator[dict[str, float]]:
+        """Time the block as phase ``name`` (CPU of this process only unless ``workers``:
+        for a phase that overlaps work in the workers); the yielded dict takes extra
+        counters."""
+        since = self.begin(workers)
         entry: dict[str, float] = {}
         try:
             yield entry
         finally:
-            self.end(name, since, **entry)
+            self.end(name, since, workers, **entry)
 
     def total(self) -> None:
         self.phases["total"] = {"seconds": time.perf_counter() - self.start,
                                 "cpu": self.cpu() - self.cpu0}
+
+
+def own_cpu() -> float:
+    """CPU seconds of this process and of the programs it waited for."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 #: The phase a run is in (named when it is interrupted).
@@ -325,6 +336,9 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             PHASE[0] = "certification"
             with clock.phase("certificate"):
                 selected, certificate = _choose(study, problem, candidates)
+            with clock.phase("closed forms"):  # once, for the analysis, summary and exports
+                selected.closed_forms()
+            exports = evaluator.submit(_export, selected.portable(), out / "export")
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
@@ -356,7 +370,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 folder.write_manifest(started)
             PHASE[0] = "figures and export"
             _figures_report_export(out, selected, folder.out if folder is not None else out,
-                                   clock)
+                                   clock, exports)
             clock.total()
             _write_phases(out, clock.phases)
             if folder is not None:
@@ -447,11 +461,26 @@ def _write_phases(out: Path, phases: dict) -> None:
     (out / "timings.json").write_text(json.dumps(phases, indent=1) + "\n", encoding="utf-8")
 
 
-def _figures_report_export(out: Path, selected: Any, final: Path,
-                           clock: Clock | None = None) -> None:
+def _export(problem: Any, design: dict[str, Any], out: Path) -> tuple[Path, float, float]:
+    """The controller FMU, the SSP and the closed-form exports of ``design``
+    (:meth:`Design.portable`) in ``out``, on ``problem`` (an evaluation worker's copy: run
+    there while this process draws the figures); returns the SSP's path and the wall and CPU
+    seconds it took."""
+    from .design import Design
+
+    t0, c0 = time.perf_counter(), own_cpu()
+    d = Design.in_problem(problem, design)
+    ssp = d.to_ssp(out)
+    d.write_closed_forms(out)
+    return ssp, time.perf_counter() - t0, own_cpu() - c0
+
+
+def _figures_report_export(out: Path, selected: Any, final: Path, clock: Clock | None = None,
+                           exports: Any = None) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
-    run.  Seconds per phase go into ``clock``."""
+    run.  ``exports``: the handle of :func:`_export` submitted to the evaluator (the exports
+    are written here otherwise).  Seconds per phase go into ``clock``."""
     from .plots import plot_results
     from .report import write_report
     from .results import load_results
@@ -459,24 +488,27 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     clock = clock or Clock()
     t0 = time.perf_counter()
     try:
-        with clock.phase("figures"):
+        with clock.phase("figures", workers=False):
             results = load_results(out)
             view = selected.shown()
             plot_results(results, view, out / "figures")
-        with clock.phase("report"):
+        with clock.phase("report", workers=False):
             path = write_report(results, view)
+        log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
+                 time.perf_counter() - t0)
     except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
         log.warning("figures/report not written: %s", exc)
-        return
-    log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
-             time.perf_counter() - t0)
+    since = clock.begin(workers=False)
     try:
-        with clock.phase("exports"):
-            ssp = selected.to_ssp(out / "export")
-            selected.write_closed_forms(out / "export")
+        if exports is None:
+            ssp, seconds, cpu = _export(selected.problem, selected.portable(), out / "export")
+        else:
+            ssp, seconds, cpu = exports.get()
     except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
         log.warning("controller FMU/SSP not written: %s", exc)
         return
+    clock.end("exports (waited for)", since, workers=False)
+    clock.phases["exports"] = {"seconds": seconds, "cpu": cpu}
     log.info("controller FMU and SSP in %s", final / ssp.parent.name)
 
 

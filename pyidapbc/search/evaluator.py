@@ -8,30 +8,52 @@ results of a serial one.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import pickle
 import signal
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ..scratch import scratch_dir
 from .problem import DesignProblem, Evaluation
 
 _WORKER: DesignProblem | None = None
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(problem: DesignProblem) -> None:
+def _init_worker(path: str) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    _WORKER = problem  # unpickled: its own FMU instance
+    # the problem comes through a private file, not the start-up pipe: a start-up message
+    # larger than the pipe holds would keep the parent waiting until this process has
+    # imported everything, one worker after the other
+    _WORKER = pickle.loads(Path(path).read_bytes())  # its own FMU instance
 
 
 def _evaluate(v: np.ndarray, inner: bool | None = None) -> Evaluation:
     assert _WORKER is not None
     return _WORKER.evaluate(v, inner)
+
+
+def _call(fn: Callable[..., Any], args: tuple) -> Any:
+    assert _WORKER is not None
+    return fn(_WORKER, *args)
+
+
+class _Later:
+    """The handle of :meth:`Evaluator.submit` without workers: computed at ``get()``."""
+
+    def __init__(self, fn: Callable[..., Any], problem: DesignProblem, args: tuple) -> None:
+        self.fn, self.problem, self.args = fn, problem, args
+
+    def get(self) -> Any:
+        return self.fn(self.problem, *self.args)
 
 
 class Evaluator:
@@ -43,6 +65,7 @@ class Evaluator:
         self.dask_address = dask_address
         self._pool = None
         self._client = None
+        self._scratch: contextlib.ExitStack | None = None
         self.local = problem  # serial path, seeds and refinement
 
     def __enter__(self) -> Evaluator:
@@ -57,9 +80,12 @@ class Evaluator:
             # one BLAS thread per worker: the workers already fill the cores
             saved = {k: os.environ.get(k) for k in _THREAD_VARS}
             os.environ.update({k: "1" for k in _THREAD_VARS})
+            self._scratch = contextlib.ExitStack()
+            path = self._scratch.enter_context(scratch_dir("workers")) / "problem.pickle"
+            path.write_bytes(pickle.dumps(self.local, protocol=pickle.HIGHEST_PROTOCOL))
             try:
                 self._pool = ctx.Pool(self.workers, initializer=_init_worker,
-                                      initargs=(self.local,))
+                                      initargs=(str(path),))
             finally:
                 for k, v in saved.items():
                     if v is None:
@@ -77,9 +103,21 @@ class Evaluator:
             self._pool.terminate()
             self._pool.join()
             self._pool = None
+        if self._scratch is not None:
+            self._scratch.close()
+            self._scratch = None
         if self._client is not None:
             self._client.close()
             self._client = None
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run ``fn(problem, *args)`` (``fn`` a module-level function) in a worker process on
+        its own copy of the problem, while this process goes on; returns a handle whose
+        ``get()`` waits for the result (and raises what ``fn`` raised).  Without worker
+        processes ``fn`` runs here, at ``get()``."""
+        if self._pool is not None:
+            return self._pool.apply_async(_call, (fn, args))
+        return _Later(fn, self.local, args)
 
     def worker_cpu(self) -> float:
         """CPU seconds the worker processes have used so far (Linux ``/proc``; 0 elsewhere
@@ -90,7 +128,9 @@ class Evaluator:
                 fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
             except (OSError, IndexError):
                 continue
-            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            # utime, stime and those of the children it waited for (a C compiler)
+            ticks = sum(int(v) for v in fields[11:15])
+            total += ticks / os.sysconf("SC_CLK_TCK")
         return total
 
     def map(self, vectors: Sequence[np.ndarray], inner: bool | None = None) -> list[Evaluation]:
