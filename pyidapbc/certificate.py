@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .control import beta
+from .matching import plant_f_g
 from .search.problem import DesignProblem
 
 __all__ = ["Certificate", "CertificateOptions", "certify"]
@@ -91,7 +92,7 @@ def _json(v: Any) -> Any:
 def closed_loop_rates(problem: DesignProblem, X: np.ndarray) -> dict[str, np.ndarray]:
     """At the samples ``X``: the closed loop ``F = f + g u`` (FMU f, g), ``eta``, ``H_d``,
     ``dH_d/dt = grad H_d' F`` and ``R_d``, vectorised."""
-    f, g = problem.plant.f_g(X)
+    f, g = plant_f_g(problem.plant, X)  # one C call for the whole grid
     ev = problem.target.evaluate(X)
     u = beta(g, f, ev.f_d)
     F = f + np.einsum("nij,nj->ni", g, u)

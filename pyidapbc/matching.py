@@ -64,7 +64,7 @@ class MatchingSample:
         X = np.asarray(X, dtype=float)
         if x_star is not None:
             X = np.vstack([np.asarray(x_star, dtype=float)[None, :], X])
-        f, g = _f_g(plant, X)
+        f, g = plant_f_g(plant, X)
         gp = Plant.g_perp(g)
         b = np.einsum("nij,nj->ni", gp, f)
         lib = library
@@ -82,7 +82,9 @@ class MatchingSample:
         return self.X.shape[0]
 
 
-def _f_g(plant: Plant, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+def plant_f_g(plant: Plant, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``f(X)``, ``g(X)`` through the FMU in one C call (:func:`closed_loop.batch_f_g`, the
+    numbers of :meth:`Plant.f_g`); one ctypes call per sample without a C compiler."""
     from .errors import BuildError
 
     try:

@@ -49,6 +49,8 @@ __all__ = [
     "draw_states",
     "plot_design",
     "plot_history",
+    "plot_front",
+    "plot_pairwise",
     "plot_pareto",
     "plot_results",
     "save_figure",
@@ -495,17 +497,26 @@ def plot_history(results: Results, out: Path) -> list[Path]:
 
 def plot_pareto(results: Results, out: Path) -> list[Path]:
     """The Pareto front (task vs matching) and the pairwise objective panels."""
+    return plot_front(results, out) + plot_pairwise(results, out)
+
+
+def plot_front(results: Results, out: Path) -> list[Path]:
+    """The Pareto front (task vs matching), ``pareto_front``."""
     fig = new_figure((7.5, 5.5))
     draw_pareto(fig.add_subplot(), results)
-    paths = save_figure(fig, out, "pareto_front")
+    return save_figure(fig, out, "pareto_front")
+
+
+def plot_pairwise(results: Results, out: Path) -> list[Path]:
+    """The pairwise objective panels, ``pareto_pairwise`` (none for one objective)."""
     pairs = len(list(itertools.combinations(results.objectives, 2)))
-    if pairs:
-        fig = new_figure((4.6 * pairs, 4.2))
-        axes = np.atleast_1d(fig.subplots(1, pairs))
-        draw_pairwise(list(axes), results)
-        fig.suptitle(f"{results.name}: pairwise objectives (colour: number of terms)")
-        paths += save_figure(fig, out, "pareto_pairwise")
-    return paths
+    if not pairs:
+        return []
+    fig = new_figure((4.6 * pairs, 4.2))
+    axes = np.atleast_1d(fig.subplots(1, pairs))
+    draw_pairwise(list(axes), results)
+    fig.suptitle(f"{results.name}: pairwise objectives (colour: number of terms)")
+    return save_figure(fig, out, "pareto_pairwise")
 
 
 def plot_design(results: Results, design: Shown, out: Path,

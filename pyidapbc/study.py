@@ -21,7 +21,9 @@ import signal
 import sys
 import time
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 from .errors import Interrupted, UserError, cli_main
@@ -370,7 +372,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 folder.write_manifest(started)
             PHASE[0] = "figures and export"
             _figures_report_export(out, selected, folder.out if folder is not None else out,
-                                   clock, exports)
+                                   clock, evaluator, exports)
             clock.total()
             _write_phases(out, clock.phases)
             if folder is not None:
@@ -475,23 +477,45 @@ def _export(problem: Any, design: dict[str, Any], out: Path) -> tuple[Path, floa
     return ssp, time.perf_counter() - t0, own_cpu() - c0
 
 
+def _search_figures(problem: Any, out: Path) -> tuple[float, float]:  # noqa: ARG001
+    """Figures of the search (objectives per generation, Pareto front) of the results folder
+    ``out``, drawn from its files (in an evaluation worker while this process draws the
+    design's and the pairwise panels); returns the wall and CPU seconds they took."""
+    from .plots import plot_front, plot_history
+    from .results import load_results
+
+    t0, c0 = time.perf_counter(), own_cpu()
+    results = load_results(out)
+    plot_history(results, out / "figures")
+    plot_front(results, out / "figures")
+    return time.perf_counter() - t0, own_cpu() - c0
+
+
 def _figures_report_export(out: Path, selected: Any, final: Path, clock: Clock | None = None,
-                           exports: Any = None) -> None:
+                           evaluator: Any = None, exports: Any = None) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
-    run.  ``exports``: the handle of :func:`_export` submitted to the evaluator (the exports
-    are written here otherwise).  Seconds per phase go into ``clock``."""
-    from .plots import plot_results
+    run.  With an ``evaluator`` the figures of the search are drawn in a worker while this
+    process draws the design's; ``exports``: the handle of :func:`_export` submitted to the
+    evaluator (the exports are written here otherwise).  Seconds per phase go into
+    ``clock`` (the work of the workers under its own name)."""
+    from .plots import plot_design, plot_pairwise
     from .report import write_report
     from .results import load_results
 
     clock = clock or Clock()
     t0 = time.perf_counter()
     try:
-        with clock.phase("figures", workers=False):
+        search_figures = evaluator.submit(_search_figures, out) if evaluator is not None \
+            else SimpleNamespace(get=partial(_search_figures, None, out))
+        with clock.phase("design figures", workers=False):
             results = load_results(out)
             view = selected.shown()
-            plot_results(results, view, out / "figures")
+            plot_design(results, view, out / "figures")
+            plot_pairwise(results, out / "figures")
+        with clock.phase("search figures (waited for)", workers=False):
+            seconds, cpu = search_figures.get()
+        clock.phases["search figures"] = {"seconds": seconds, "cpu": cpu}
         with clock.phase("report", workers=False):
             path = write_report(results, view)
         log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
