@@ -1,12 +1,15 @@
 """The search targets of the study issue, measured (numbers printed, not a timed test).
 
-    python benchmarks/study_targets.py [--skip-full] [--out results/benchmarks]
+    python benchmarks/study_targets.py [--skip-full] [--quick-only] [--out results/benchmarks]
 
 1. regulation.toml: a design with mean ||eta||^2 <= 1e-10 and |q(T) - q*| <= 1e-3;
 2. orbit.toml: mean ||eta||^2 <= 1e-8 over the period with ||x(T) - x0|| <= 1e-3;
 3. wall time of the default orbit study (target <= 90 s on 2 cores) and of --quick
-   (target <= 10 s), with the time and plant simulations of every phase (search, refinement,
-   certificate, analysis, summary, figures, report, exports) from the run's timings.json;
+   (target <= 10 s, both studies), with the wall and CPU seconds and plant simulations of
+   every phase (setup, search, refinement, certificate, closed forms, analysis, summary,
+   figures, report, exports; work done in a worker beside this process is listed under its
+   own name and the wait for it as "(waited for)") from the run's timings.json, the CPU of
+   the whole run (all its processes) and the ratio to the target;
 4. parallel efficiency at 2 workers (target >= 70%): the same 6-generation search with 1 and 2
    workers, efficiency = t1 / (2 t2).
 Each study runs through the CLI exactly as a user runs it; the numbers come from the
@@ -17,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -25,11 +30,22 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: CPU seconds (user + system, every process) of the last :func:`run`.
+LAST_CPU = [0.0]
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def run(study: Path, out: Path, *extra: str) -> tuple[float, dict]:
+    c0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "pyidapbc.study", str(study), "--out", str(out),
                            *extra], cwd=ROOT, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
+    LAST_CPU[0] = _children_cpu() - c0
     if proc.returncode != 0:
         raise SystemExit(f"{study} failed:\n{proc.stderr}")
     return wall, json.loads((out / "summary.json").read_text())
@@ -50,7 +66,7 @@ def verdict(ok: bool) -> str:
 
 
 def phases(name: str, out: Path) -> str:
-    """One line: seconds (and plant simulations) per phase of a finished run."""
+    """One line: wall (and CPU) seconds and plant simulations per phase of a finished run."""
     path = out / "timings.json"
     if not path.exists():
         return f"{name}: no timings.json"
@@ -58,21 +74,53 @@ def phases(name: str, out: Path) -> str:
     parts = []
     for phase, v in t.items():
         text = f"{phase} {v['seconds']:.1f}s"
+        if "cpu" in v:
+            text += f"/{v['cpu']:.1f}s cpu"
         if "evaluations" in v:
             text += f" ({v['evaluations']} simulations)"
         parts.append(text)
-    return f"{name} phases: " + ", ".join(parts)
+    return f"{name} phases (wall/cpu): " + ", ".join(parts)
+
+
+def quick(studies: Path, out: Path, name: str, repeat: int = 1) -> list[str]:
+    """The --quick study ``name`` on 2 workers, ``repeat`` times: median wall and CPU against
+    the 10 s target (min and max beside), the selected design's objectives and the phases of
+    the last run."""
+    walls, cpus = [], []
+    for _ in range(repeat):
+        wall, s = run(studies / f"{name}.toml", out / f"{name}-quick", "--quick", "--workers",
+                      "2")
+        walls.append(wall)
+        cpus.append(LAST_CPU[0])
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
+    o = s["selected"]["objectives"]
+    cert = s.get("certificate")
+    label = "" if cert is None else (" certified" if cert["certified"] else " NOT certified")
+    spread = f" [{min(walls):.1f}-{max(walls):.1f}]" if repeat > 1 else ""
+    return [f"{name} --quick wall={wall:.1f}s{spread} (<= 10 s {verdict(wall <= 10)}; ratio "
+            f"{wall / 10:.2f}), cpu={cpu:.1f}s (all processes), task={o['task']:.4g} "
+            f"matching={o['matching']:.3g} terms={o['complexity']:.0f}{label}",
+            phases(f"{name} --quick", out / f"{name}-quick")]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "results" / "benchmarks"))
     ap.add_argument("--skip-full", action="store_true", help="only --quick and efficiency")
+    ap.add_argument("--quick-only", action="store_true",
+                    help="only the --quick runs of both studies (wall, CPU, phases)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each --quick study (median reported)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     studies = ROOT / "studies"
     lines = []
+    if args.quick_only:
+        for name in ("orbit", "regulation"):
+            lines += quick(studies, out, name, args.repeat)
+        print("\n".join(lines))
+        return
     if not args.skip_full:
         wall, s = run(studies / "regulation.toml", out / "regulation", "--workers", "2")
         m = s["selected"]["metrics"]
@@ -89,10 +137,8 @@ def main() -> None:
                      f"task={s['selected']['objectives']['task']:.4g}")
         lines.append(f"orbit default study wall={wall:.0f}s (<= 90 s {verdict(wall <= 90)})")
         lines.append(phases("orbit", out / "orbit"))
-    wall, s = run(studies / "orbit.toml", out / "orbit-quick", "--quick", "--workers", "2")
-    lines.append(f"orbit --quick wall={wall:.1f}s (<= 10 s {verdict(wall <= 10)}), "
-                 f"task={s['selected']['objectives']['task']:.4g}")
-    lines.append(phases("orbit --quick", out / "orbit-quick"))
+    for name in ("orbit", "regulation"):
+        lines += quick(studies, out, name, args.repeat)
     tmp = out / "efficiency"
     tmp.mkdir(exist_ok=True)
     study = small(studies / "orbit.toml", tmp, generations=6)

@@ -252,6 +252,11 @@ class Design:
                                               forms=forms)
         return self._cache["analysis"]
 
+    def adopt_analysis(self, analysis: dict[str, Any]) -> None:
+        """Keep ``analysis``: :meth:`analyze` of this design computed elsewhere (on its copy
+        in an evaluation worker, :meth:`portable`)."""
+        self._cache["analysis"] = analysis
+
     def shown(self, index: int | None = None, tag: str = "",
               n_periods: int | None = None) -> Shown:
         """What the figures and the report need of this design (computed once)."""

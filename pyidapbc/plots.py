@@ -54,6 +54,7 @@ __all__ = [
     "plot_pareto",
     "plot_results",
     "save_figure",
+    "warm_up",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -466,6 +467,17 @@ def new_figure(figsize: tuple[float, float]) -> Figure:
     return fig
 
 
+def warm_up() -> None:
+    """Import matplotlib and load its fonts and math-text parser (what makes the first
+    figure slower than the others), e.g. while another process works."""
+    fig = new_figure((2, 2))
+    ax = fig.add_subplot()
+    ax.set_yscale("log")
+    ax.plot([1.0, 2.0], [1e-3, 1e2])
+    ax.set_ylabel(r"$\|\eta\|^2$")
+    fig.canvas.draw()
+
+
 #: Figure formats written by :func:`save_figure` (PNG by default; add "svg" on request).
 FORMATS: tuple[str, ...] = ("png",)
 
@@ -486,28 +498,32 @@ def save_figure(fig: Figure, out: Path, name: str, dpi: int = 120,
     return paths
 
 
-def plot_history(results: Results, out: Path) -> list[Path]:
+def plot_history(results: Results, out: Path,
+                 formats: Sequence[str] | None = None) -> list[Path]:
     """Objectives per generation (the paper's loss figure)."""
     fig = new_figure((10, 6.5))
     axes = fig.subplots(2, 2).ravel()
     draw_history(axes, results.history)
     fig.suptitle(f"{results.name}: objectives over the search")
-    return save_figure(fig, out, "loss_history")
+    return save_figure(fig, out, "loss_history", formats=formats)
 
 
-def plot_pareto(results: Results, out: Path) -> list[Path]:
+def plot_pareto(results: Results, out: Path,
+                formats: Sequence[str] | None = None) -> list[Path]:
     """The Pareto front (task vs matching) and the pairwise objective panels."""
-    return plot_front(results, out) + plot_pairwise(results, out)
+    return plot_front(results, out, formats) + plot_pairwise(results, out, formats)
 
 
-def plot_front(results: Results, out: Path) -> list[Path]:
+def plot_front(results: Results, out: Path,
+               formats: Sequence[str] | None = None) -> list[Path]:
     """The Pareto front (task vs matching), ``pareto_front``."""
     fig = new_figure((7.5, 5.5))
     draw_pareto(fig.add_subplot(), results)
-    return save_figure(fig, out, "pareto_front")
+    return save_figure(fig, out, "pareto_front", formats=formats)
 
 
-def plot_pairwise(results: Results, out: Path) -> list[Path]:
+def plot_pairwise(results: Results, out: Path,
+                  formats: Sequence[str] | None = None) -> list[Path]:
     """The pairwise objective panels, ``pareto_pairwise`` (none for one objective)."""
     pairs = len(list(itertools.combinations(results.objectives, 2)))
     if not pairs:
@@ -516,7 +532,7 @@ def plot_pairwise(results: Results, out: Path) -> list[Path]:
     axes = np.atleast_1d(fig.subplots(1, pairs))
     draw_pairwise(list(axes), results)
     fig.suptitle(f"{results.name}: pairwise objectives (colour: number of terms)")
-    return save_figure(fig, out, "pareto_pairwise")
+    return save_figure(fig, out, "pareto_pairwise", formats=formats)
 
 
 def plot_design(results: Results, design: Shown, out: Path,
@@ -549,9 +565,11 @@ def plot_design(results: Results, design: Shown, out: Path,
     return paths
 
 
-def plot_results(results: Results, design: Shown, out: Path) -> list[Path]:
+def plot_results(results: Results, design: Shown, out: Path,
+                 formats: Sequence[str] | None = None) -> list[Path]:
     """Write every figure into ``out``: ``loss_history``, ``pareto_front``,
     ``pareto_pairwise`` and the design's ``states_period``, ``states_<n>_periods``,
-    ``control_input``, ``eta_sq``, ``rd_min_eig`` (names end in ``design.tag``)."""
-    return plot_history(results, out) + plot_pareto(results, out) + \
-        plot_design(results, design, out)
+    ``control_input``, ``eta_sq``, ``rd_min_eig`` (names end in ``design.tag``), in each of
+    ``formats`` (default :data:`FORMATS`, PNG)."""
+    return plot_history(results, out, formats) + plot_pareto(results, out, formats) + \
+        plot_design(results, design, out, formats)

@@ -193,6 +193,7 @@ def test_base_template_is_valid(tmp_path: Path) -> None:
     assert s.task.x0 == {"q": 0.2, "p": 0.0, "Q": pytest.approx(math.sqrt(0.4))}  # Q from FMU
     assert s.task.weights["alpha1"] == 2.0 and s.task.weights["lambda1"] == 1.0  # default
     assert s.output.dir == tmp_path / "out"  # relative to the study file's folder
+    assert s.output.figures == ("png",)  # PNG by default, SVG on request
     assert s.search.population == 10
 
 
@@ -374,6 +375,9 @@ BAD = [
     ("section-not-table", _set("search", 3), "search", "expected a table, got 3"),
     ("bad-name", _set("name", "my study/1"), "name", "folder name"),
     ("workers-negative", _set("search.workers", -1), "search.workers", ">= 0"),
+    ("figure-format", _set("output.figures", ["png", "gif"]), "output.figures[1]",
+     "pdf, png, svg"),
+    ("figure-formats-empty", _set("output.figures", []), "output.figures", "at least 1"),
 ]
 
 

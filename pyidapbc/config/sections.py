@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     BaseModel,
@@ -54,6 +54,9 @@ Finite = Annotated[float, Num()]
 Algorithm = Literal["nsga2", "nsga3", "moead", "age"]
 Objective = Annotated[ObjectiveName, OneOf()]
 Selection = Annotated[SelectName, OneOf()]
+FigureFormat = Literal["png", "svg", "pdf"]
+FIGURE_FORMATS = get_args(FigureFormat)
+FigureType = Annotated[FigureFormat, OneOf()]
 Pairs = Annotated[tuple[Annotated[tuple[int, int], Pair()], ...], distinct("[i, j] pairs")]
 _SIM = SimulationOptions()  # the closed loop's own defaults and conventions
 
@@ -449,4 +452,8 @@ class OutputConfig(Section):
 
     dir: Annotated[Path, Folder(), Default("results/<name> in the current folder"), Field(
         description="the results folder (relative to the study file's folder)")]
+    figures: Annotated[tuple[FigureType, ...], distinct(
+        "strings from: " + ", ".join(FIGURE_FORMATS), at_least=1, options=FIGURE_FORMATS),
+        Field(description="file formats of the figures (add \"svg\" for vector figures)")
+    ] = ("png",)
 

@@ -110,6 +110,11 @@ class Evaluator:
             self._client.close()
             self._client = None
 
+    @property
+    def processes(self) -> bool:
+        """Whether :meth:`submit` runs in worker processes."""
+        return self._pool is not None
+
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run ``fn(problem, *args)`` (``fn`` a module-level function) in a worker process on
         its own copy of the problem, while this process goes on; returns a handle whose
