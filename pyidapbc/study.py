@@ -337,7 +337,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                                            if k == _first_name(refined, r))
             PHASE[0] = "certification"
             with clock.phase("certificate"):
-                selected, certificate = _choose(study, problem, candidates)
+                selected, certificate = _choose(study, problem, candidates, evaluator)
             with clock.phase("closed forms"):  # once, for the analysis, summary and exports
                 selected.closed_forms()
             exports = evaluator.submit(_export, selected.portable(), out / "export")
@@ -450,9 +450,12 @@ def _refine_one(problem: Any, start: Any, config: Any, label: str) -> tuple[Any,
     return refine(Evaluator(problem), start, config, label=label), time.perf_counter() - t0
 
 
-def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
+def _choose(study: Any, problem: Any, candidates: list,
+            evaluator: Any = None) -> tuple[Any, Any]:
     """The selected design: for a task with an equilibrium, the best-ranked candidate that
-    the certificate passes on the real plant (then its robustness); else the best-ranked."""
+    the certificate passes on the real plant (then its robustness); else the best-ranked.
+    With worker processes the best-ranked candidate is certified in a worker while this
+    process readies that design's closed forms and figures (it is nearly always the one)."""
     from .design import Design
     from .search.refine import merit
 
@@ -464,7 +467,18 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
         return Design.from_evaluation(problem, ranked[0], "selected"), None
     options = _certificate_options(study, robustness=False)
     chosen, certificate = None, None
-    for e in [c for c in ranked if c.feasible][:4]:
+    feasible = [c for c in ranked if c.feasible][:4]
+    if feasible and evaluator is not None and evaluator.processes:
+        d = Design.from_evaluation(problem, feasible[0], "selected")
+        job = evaluator.submit(_certify, d.portable(), options, study.certificate.robustness,
+                               study.certificate.long_run)
+        d.closed_forms()
+        _ready_figures(d)
+        cert = job.get()
+        if cert.certified:
+            return d, cert
+        feasible = feasible[1:]
+    for e in feasible:
         d = Design.from_evaluation(problem, e, "selected")
         cert = d.certify(options)
         if cert.certified:
@@ -480,6 +494,21 @@ def _choose(study: Any, problem: Any, candidates: list) -> tuple[Any, Any]:
             problem, chosen.x0, problem.task.x_star,
             study.certificate.long_run * problem.task.horizon, study.certificate.robustness)
     return chosen, certificate
+
+
+def _certify(problem: Any, design: dict[str, Any], options: Any, robustness: float,
+             long_run: float) -> Any:
+    """The certificate of ``design`` (:meth:`Design.portable`) on ``problem`` (in an
+    evaluation worker), with its robustness when it is certified and ``robustness > 0``."""
+    from .certificate import _robustness
+    from .design import Design
+
+    d = Design.in_problem(problem, design)
+    cert = d.certify(options)
+    if cert.certified and robustness > 0:
+        cert.robustness = _robustness(problem, d.x0, problem.task.x_star,
+                                      long_run * problem.task.horizon, robustness)
+    return cert
 
 
 def _first_name(refined: dict[str, Any], r: Any) -> str:
