@@ -21,9 +21,7 @@ import signal
 import sys
 import time
 from collections.abc import Iterator
-from functools import partial
 from pathlib import Path
-from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 from .errors import Interrupted, UserError, cli_main
@@ -380,7 +378,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 folder.write_manifest(started)
             PHASE[0] = "figures and export"
             _figures_report_export(out, selected, folder.out if folder is not None else out,
-                                   clock, evaluator, exports, study.output.figures)
+                                   clock, exports, study.output.figures)
             clock.total()
             _write_phases(out, clock.phases)
             if folder is not None:
@@ -407,47 +405,26 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
     if study.refine.enabled:
         seen: dict[int, str] = {}
         bar = Progress("refine", len(picks), unit="design")
-        # with worker processes the designs are refined side by side, each by a worker on
-        # its own copy of the problem (the same numbers: refinement is deterministic)
-        jobs = {}
-        if evaluator.processes:
-            for name, i in picks.items():
-                if i not in seen:
-                    seen[i] = name
-                    jobs[name] = evaluator.submit(_refine_one, front[i], study.refine, name)
-            seen = {}
+        # here, one design after the other: in the workers each would first import scipy's
+        # optimizers (about as long as a quick refinement)
         for k, (name, i) in enumerate(picks.items()):
             bar.step(k, name)
             if i in seen:  # the same design under two names: refine it once
                 refined[name] = refined[seen[i]]
                 continue
             seen[i] = name
-            if name in jobs:
-                r, seconds = jobs[name].get()
-            else:
-                t0 = time.perf_counter()
-                r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name)
-                seconds = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name)
             refined[name] = r
             log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
                      "(%d iterations, %d evaluations, %.1fs)", name,
                      r.start.objectives["task"], r.result.objectives["task"],
                      r.start.objectives["matching"], r.result.objectives["matching"],
-                     r.iterations, r.evaluations, seconds)
+                     r.iterations, r.evaluations, time.perf_counter() - t0)
         bar.step(len(picks), "done")
         bar.close()
     candidates = [r.result for r in refined.values()] + [front[i] for i in picks.values()]
     return refined, candidates or front[:1]
-
-
-def _refine_one(problem: Any, start: Any, config: Any, label: str) -> tuple[Any, float]:
-    """Refine ``start`` on ``problem`` (in an evaluation worker); returns the refinement and
-    the seconds it took."""
-    from .search.evaluator import Evaluator
-    from .search.refine import refine
-
-    t0 = time.perf_counter()
-    return refine(Evaluator(problem), start, config, label=label), time.perf_counter() - t0
 
 
 def _choose(study: Any, problem: Any, candidates: list,
@@ -556,49 +533,26 @@ def _ready_figures(selected: Any) -> None:
     warm_up()
 
 
-def _search_figures(problem: Any, out: Path,  # noqa: ARG001
-                    formats: tuple[str, ...] = ("png",)) -> tuple[float, float]:
-    """Figures of the search (objectives per generation, Pareto front) of the results folder
-    ``out``, drawn from its files (in an evaluation worker while this process draws the
-    design's and the pairwise panels); returns the wall and CPU seconds they took."""
-    from .plots import plot_front, plot_history
-    from .results import load_results
-
-    t0, c0 = time.perf_counter(), own_cpu()
-    results = load_results(out)
-    plot_history(results, out / "figures", formats)
-    plot_front(results, out / "figures", formats)
-    return time.perf_counter() - t0, own_cpu() - c0
-
-
 def _figures_report_export(out: Path, selected: Any, final: Path, clock: Clock | None = None,
-                           evaluator: Any = None, exports: Any = None,
+                           exports: Any = None,
                            formats: tuple[str, ...] = ("png",)) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
-    run.  With an ``evaluator`` the figures of the search are drawn in a worker while this
-    process draws the design's; ``exports``: the handle of :func:`_export` submitted to the
-    evaluator (the exports are written here otherwise); ``formats``: of the figures
-    (``output.figures``).  Seconds per phase go into ``clock`` (the work of the workers
-    under its own name)."""
-    from .plots import plot_design, plot_pairwise
+    run.  ``exports``: the handle of :func:`_export` submitted to the evaluator, run in a
+    worker while the figures are drawn here (written here otherwise); ``formats``: of the
+    figures (``output.figures``).  Seconds per phase go into ``clock`` (the work of the
+    workers under its own name)."""
+    from .plots import plot_results
     from .report import write_report
     from .results import load_results
 
     clock = clock or Clock()
     t0 = time.perf_counter()
     try:
-        search_figures = evaluator.submit(_search_figures, out, formats) \
-            if evaluator is not None \
-            else SimpleNamespace(get=partial(_search_figures, None, out, formats))
-        with clock.phase("design figures", workers=False):
+        with clock.phase("figures", workers=False):
             results = load_results(out)
             view = selected.shown()
-            plot_design(results, view, out / "figures", formats)
-            plot_pairwise(results, out / "figures", formats)
-        with clock.phase("search figures (waited for)", workers=False):
-            seconds, cpu = search_figures.get()
-        clock.phases["search figures"] = {"seconds": seconds, "cpu": cpu}
+            plot_results(results, view, out / "figures", formats)
         with clock.phase("report", workers=False):
             path = write_report(results, view)
         log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
