@@ -344,7 +344,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 folder.write_manifest(started)
             _enter("figures and export")
             _figures_report_export(out, selected, folder.out if folder is not None else out,
-                                   phases)
+                                   phases, study.output.figures)
             phases["total"] = {"seconds": time.perf_counter() - t_start}
             _write_phases(out, phases)
             if folder is not None:
@@ -548,7 +548,8 @@ def _write_phases(out: Path, phases: dict) -> None:
 
 
 def _figures_report_export(out: Path, selected: Any, final: Path,
-                           phases: dict[str, dict[str, float]] | None = None) -> None:
+                           phases: dict[str, dict[str, float]] | None = None,
+                           formats: Any = None) -> None:
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
     run.  Seconds per phase go into ``phases``."""
@@ -561,7 +562,7 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     try:
         results = load_results(out)
         view = selected.shown()
-        plot_results(results, view, out / "figures")
+        plot_results(results, view, out / "figures", formats)
         phases["figures"] = {"seconds": time.perf_counter() - t0}
         t1 = time.perf_counter()
         path = write_report(results, view)

@@ -15,19 +15,23 @@ forever for a queue lock that a killed worker held).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import threading
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from functools import partial
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import UserError
+from ..scratch import scratch_dir
 from .problem import DesignProblem, Evaluation
 
 if TYPE_CHECKING:
@@ -37,10 +41,13 @@ _WORKER: DesignProblem | None = None
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(problem: DesignProblem) -> None:
+def _init_worker(path: str) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    _WORKER = problem  # unpickled: its own FMU instance
+    # the problem comes through a private file, not the start-up pipe: a start-up message
+    # larger than the pipe holds would keep the parent waiting until this process has
+    # imported everything, one worker after the other
+    _WORKER = pickle.loads(Path(path).read_bytes())  # its own FMU instance
 
 
 def _ready() -> None:
@@ -52,6 +59,35 @@ def _evaluate(v: np.ndarray, inner: bool | None = None) -> Evaluation:
     return _WORKER.evaluate(v, inner)
 
 
+def _call(fn: Callable[..., Any], args: tuple) -> Any:
+    assert _WORKER is not None
+    return fn(_WORKER, *args)
+
+
+class _Later:
+    """The handle of :meth:`Evaluator.submit` without workers: computed at ``get()``."""
+
+    def __init__(self, fn: Callable[..., Any], problem: DesignProblem, args: tuple) -> None:
+        self.fn, self.problem, self.args = fn, problem, args
+
+    def get(self) -> Any:
+        return self.fn(self.problem, *self.args)
+
+
+class _Running:
+    """The handle of :meth:`Evaluator.submit` in a worker: ``get()`` waits for the result."""
+
+    def __init__(self, future: Future) -> None:
+        self.future = future
+
+    def get(self) -> Any:
+        try:
+            return self.future.result()
+        except BrokenProcessPool:
+            raise UserError("a worker process died (killed, or out of memory): fewer "
+                            "--workers or a smaller problem") from None
+
+
 class Evaluator:
     """Maps decision vectors to :class:`Evaluation` s; use as a context manager."""
 
@@ -61,6 +97,7 @@ class Evaluator:
         self.dask_address = dask_address
         self._pool: ProcessPoolExecutor | None = None
         self._client: Client | None = None
+        self._scratch: contextlib.ExitStack | None = None
         self.local = problem  # serial path, seeds and refinement
 
     def __enter__(self) -> Evaluator:
@@ -75,6 +112,10 @@ class Evaluator:
             # one BLAS thread per worker: the workers already fill the cores
             saved = {k: os.environ.get(k) for k in _THREAD_VARS}
             os.environ.update({k: "1" for k in _THREAD_VARS})
+            # the problem goes to the workers through a private file, not the start-up pipe
+            self._scratch = contextlib.ExitStack()
+            path = self._scratch.enter_context(scratch_dir("workers")) / "problem.pickle"
+            path.write_bytes(pickle.dumps(self.local, protocol=pickle.HIGHEST_PROTOCOL))
             # the workers inherit an ignored SIGINT (exec keeps SIG_IGN), so that a Ctrl-C
             # while they start (and import numpy, ...) is no KeyboardInterrupt traceback in
             # each of them; meanwhile SIGINT is blocked here, so the caller's own Ctrl-C stays
@@ -85,7 +126,7 @@ class Evaluator:
             try:
                 self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
                                                  initializer=_init_worker,
-                                                 initargs=(self.local,))
+                                                 initargs=(str(path),))
                 for _ in range(self.workers):  # each submit starts a worker (while none is
                     self._pool.submit(_ready)  # idle): all of them now, ignoring SIGINT
             finally:
@@ -112,9 +153,40 @@ class Evaluator:
                     if proc.is_alive():
                         proc.kill()
             pool.shutdown(wait=True, cancel_futures=True)
+        if self._scratch is not None:
+            self._scratch.close()
+            self._scratch = None
         if self._client is not None:
             self._client.close()
             self._client = None
+
+    @property
+    def processes(self) -> bool:
+        """Whether :meth:`submit` runs in worker processes."""
+        return self._pool is not None
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run ``fn(problem, *args)`` (``fn`` a module-level function) in a worker process on
+        its own copy of the problem, while this process goes on; returns a handle whose
+        ``get()`` waits for the result (and raises what ``fn`` raised).  Without worker
+        processes ``fn`` runs here, at ``get()``."""
+        if self._pool is not None:
+            return _Running(self._pool.submit(_call, fn, args))
+        return _Later(fn, self.local, args)
+
+    def worker_cpu(self) -> float:
+        """CPU seconds the worker processes have used so far (Linux ``/proc``; 0 elsewhere
+        and for Dask), for the per-phase timings of a study."""
+        total = 0.0
+        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+            try:
+                fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            # utime, stime and those of the children it waited for (a C compiler)
+            ticks = sum(int(v) for v in fields[11:15])
+            total += ticks / os.sysconf("SC_CLK_TCK")
+        return total
 
     def map(self, vectors: Sequence[np.ndarray], inner: bool | None = None) -> list[Evaluation]:
         """Evaluate in order; ``inner`` overrides ``search.inner_least_squares``."""
