@@ -31,40 +31,20 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sympy as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import DOP853
 
-from .closedform import ClosedForms, closed_forms
+from ..closedform import ClosedForms, closed_forms
 
 if TYPE_CHECKING:
-    from .closed_loop import ClosedLoop
-    from .plant import Plant
-    from .search.problem import DesignProblem
-    from .target import TargetSystem
+    from ..closed_loop import ClosedLoop
+    from ..plant import Plant
+    from ..target import TargetSystem
 
-__all__ = [
-    "VERDICTS",
-    "Correction",
-    "Drift",
-    "Floquet",
-    "Transition",
-    "analyze",
-    "closed_loop_field",
-    "differential_correction",
-    "floquet",
-    "fmu_jacobian",
-    "lambdify_field",
-    "monodromy",
-    "cosim_drift",
-    "drift_record",
-    "long_run",
-    "period_drift",
-    "state_transition",
-]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -429,141 +409,5 @@ def period_drift(field: Field, x0: ArrayLike, T: float, n_periods: int = 15,
                  float(np.linalg.norm(dev[0])), status)
 
 
-# ================================================================ long horizons (issue 15)
-def drift_record(X: ArrayLike, x0: ArrayLike, amplitude: ArrayLike, names: Sequence[str],
-                 status: str = "ok") -> dict[str, Any]:
-    """JSON-ready drift of a run sampled at the multiples of the period, ``X[k] = x(kT)``
-    (``X[0] = x0``): ``drift[k-1] = max_i |x_i(kT) - x0_i|``, the mean drift per period
-    (``drift[-1] / N``), ``relative``: the largest drift over all periods divided by the
-    orbit's amplitude ``max_i A_i`` (``A_i`` half the range of state i over one period; the
-    position's for the microactuator), and ``relative_by_state``: the largest
-    ``|x_i(kT) - x0_i| / A_i`` per state (stricter for states that hardly move)."""
-    X = np.asarray(X, dtype=float)
-    x0 = np.asarray(x0, dtype=float)
-    amp = np.asarray(amplitude, dtype=float)
-    dev = np.abs(X[1:] - x0)
-    n = dev.shape[0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel = dev / np.where(amp > 0, amp, np.nan)
-    drift = np.max(dev, axis=1) if n else np.zeros(0)
-    return {"n_periods": n, "status": status, "drift": [_num(float(v)) for v in drift],
-            "final": _num(float(drift[-1])) if n else None,
-            "per_period": _num(float(drift[-1]) / n) if n else None,
-            "relative": _num(float(np.max(drift)) / float(np.max(amp)))
-            if n and np.max(amp) > 0 else None,
-            "relative_by_state": {k: _num(float(np.nanmax(rel[:, i]))) if n else None
-                                  for i, k in enumerate(names)},
-            "amplitude": {k: _num(float(a)) for k, a in zip(names, amp, strict=True)}}
-
-
-def long_run(problem: DesignProblem, vector: ArrayLike, n_periods: int = 50) -> dict[str, Any]:
-    """The selected design over ``n_periods`` periods in the FMU-in-the-loop closed loop
-    (the native kernel, the study's tolerances, ``n_periods`` times its step budget),
-    sampled at ``kT``: :func:`drift_record`, amplitudes from the first period."""
-    from dataclasses import replace
-
-    x0 = problem.set_design(np.asarray(vector, dtype=float))
-    T = float(problem.task.horizon)
-    one = problem.simulate(x0)
-    amp = 0.5 * (np.nanmax(one.x, axis=0) - np.nanmin(one.x, axis=0))
-    loop = problem.loop
-    saved = loop.options
-    loop.options = replace(saved, max_steps=saved.max_steps * n_periods,
-                           time_budget=saved.time_budget * n_periods)
-    try:
-        res = loop.simulate(x0, n_periods * T, t_eval=T * np.arange(n_periods + 1))
-    finally:
-        loop.options = saved
-    out = drift_record(res.x, x0, amp, problem.state_names, res.status)
-    out["engine"] = "FMU in the loop (native kernel)"
-    return out
-
-
-def cosim_drift(ssp: str | Any, x0: ArrayLike, amplitude: ArrayLike, names: Sequence[str],
-                T: float, n_periods: int = 50, steps: Sequence[float] = (1e-3, 1e-4),
-                engine_name: str = "ecos") -> list[dict[str, Any]]:
-    """The exported SSP over ``n_periods`` periods in a co-simulation engine (default Ecos)
-    at each communication step ``h`` (a zero-order hold: the error is first order in
-    ``h``): :func:`drift_record` at ``kT`` plus ``h``, the engine and the wall seconds."""
-    from .engines import engine
-
-    out = []
-    for h in steps:
-        t0 = time.perf_counter()
-        # one step past the end: the Ecos CSV stops at stopTime - h
-        stop = (round(n_periods * T / h) + 1) * h
-        r = engine(engine_name).simulate_ssp(ssp, outputs=[f"plant.{k}" for k in names],
-                                             stop_time=stop, step=h)
-        X = np.column_stack([r.values[f"plant.{k}"] for k in names])
-        idx = np.rint(T * np.arange(n_periods + 1) / h).astype(int)
-        idx = idx[idx < len(r.time)]
-        rec = drift_record(X[idx], x0, amplitude, names)
-        out.append(rec | {"step": h, "engine": engine_name,
-                          "seconds": time.perf_counter() - t0})
-    return out
-
-
-# ================================================================ summary.json additions
 def _num(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
-
-
-def _pairs(mu: ArrayLike) -> list[list[float | None]]:
-    return [[_num(z.real), _num(z.imag)] for z in np.asarray(mu, dtype=complex)]
-
-
-def _phase_index(problem: DesignProblem, F0: FloatArray) -> int:
-    name = getattr(problem.task, "momentum", "")
-    if name in problem.state_names:
-        return problem.state_names.index(name)
-    return int(np.argmax(np.abs(F0)))
-
-
-def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
-            rtol: float = 1e-10, forms: ClosedForms | None = None) -> dict[str, Any]:
-    """Stability analysis of one design [section 4.2.1], JSON-ready (non-finite -> None).
-
-    At the design's ``x0`` over the study horizon ``T`` (the near-periodic orbit, as in the
-    paper): ``monodromy`` ``M = Phi(T)``, ``floquet_multipliers`` ``[[re, im]]`` (decreasing
-    modulus), ``trivial_multiplier`` with ``trivial_alignment`` (|cos| between its
-    eigenvector and ``F(x0)``), ``stability`` (one of :data:`VERDICTS`;
-    ``"failed"`` if the integration failed); ``corrected_orbit`` from
-    :func:`differential_correction` with the study's momentum state fixed (``p(0)``);
-    ``metrics``: ``closure`` ``||x(T) - x0||`` and ``period_drift`` over ``n_periods``.
-    ``forms``: the design's closed forms (:meth:`pyidapbc.design.Design.closed_forms`) when
-    already computed.
-    """
-    x0 = problem.set_design(np.asarray(vector, dtype=float))
-    T = float(problem.task.horizon)
-    names = list(problem.state_names)
-    field_, Df = lambdify_field(closed_loop_field(problem.plant, problem.target, forms),
-                                problem.plant.symbolic.x)
-    F0 = field_(x0)
-    out: dict[str, Any] = {"horizon": T}
-    tr = state_transition(field_, Df, x0, T, t_eval=[0.0, T], rtol=rtol)
-    if tr.ok and np.all(np.isfinite(F0)) and np.any(F0 != 0):
-        fl = floquet(tr.monodromy, F0)
-        out |= {"monodromy": [[_num(v) for v in row] for row in tr.monodromy],
-                "floquet_multipliers": _pairs(fl.multipliers),
-                "trivial_multiplier": _pairs([fl.trivial_multiplier])[0],
-                "trivial_alignment": fl.alignment, "stability": fl.verdict}
-    else:
-        out |= {"monodromy": None, "floquet_multipliers": [], "trivial_multiplier": None,
-                "trivial_alignment": None, "stability": FAILED}
-    fixed = _phase_index(problem, F0)
-    c = differential_correction(field_, Df, x0, T, fixed=fixed)
-    out["corrected_orbit"] = {
-        "converged": c.converged,
-        "message": c.message,
-        "x0": {k: _num(v) for k, v in zip(names, c.x0, strict=True)},
-        "T": _num(c.T),
-        "residual": _num(c.residual),
-        "iterations": c.iterations,
-        "fixed": names[fixed],
-        "floquet_multipliers": _pairs(c.floquet.multipliers) if c.floquet else [],
-        "trivial_multiplier": _pairs([c.floquet.trivial_multiplier])[0] if c.floquet else None,
-        "stability": c.floquet.verdict if c.floquet else FAILED,
-    }
-    d = period_drift(field_, x0, T, n_periods, rtol=rtol)
-    out["metrics"] = {"closure": _num(d.closure), "period_drift": [_num(v) for v in d.drift]}
-    return out

@@ -1,0 +1,90 @@
+"""Long horizons of a learned orbit (issue 15): the drift per period over many periods in the
+FMU-in-the-loop closed loop and in an exported SSP run by a co-simulation engine."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .orbit import _num
+
+if TYPE_CHECKING:
+    from ..search.problem import DesignProblem
+
+
+# ================================================================ long horizons (issue 15)
+def drift_record(X: ArrayLike, x0: ArrayLike, amplitude: ArrayLike, names: Sequence[str],
+                 status: str = "ok") -> dict[str, Any]:
+    """JSON-ready drift of a run sampled at the multiples of the period, ``X[k] = x(kT)``
+    (``X[0] = x0``): ``drift[k-1] = max_i |x_i(kT) - x0_i|``, the mean drift per period
+    (``drift[-1] / N``), ``relative``: the largest drift over all periods divided by the
+    orbit's amplitude ``max_i A_i`` (``A_i`` half the range of state i over one period; the
+    position's for the microactuator), and ``relative_by_state``: the largest
+    ``|x_i(kT) - x0_i| / A_i`` per state (stricter for states that hardly move)."""
+    X = np.asarray(X, dtype=float)
+    x0 = np.asarray(x0, dtype=float)
+    amp = np.asarray(amplitude, dtype=float)
+    dev = np.abs(X[1:] - x0)
+    n = dev.shape[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = dev / np.where(amp > 0, amp, np.nan)
+    drift = np.max(dev, axis=1) if n else np.zeros(0)
+    return {"n_periods": n, "status": status, "drift": [_num(float(v)) for v in drift],
+            "final": _num(float(drift[-1])) if n else None,
+            "per_period": _num(float(drift[-1]) / n) if n else None,
+            "relative": _num(float(np.max(drift)) / float(np.max(amp)))
+            if n and np.max(amp) > 0 else None,
+            "relative_by_state": {k: _num(float(np.nanmax(rel[:, i]))) if n else None
+                                  for i, k in enumerate(names)},
+            "amplitude": {k: _num(float(a)) for k, a in zip(names, amp, strict=True)}}
+
+
+def long_run(problem: DesignProblem, vector: ArrayLike, n_periods: int = 50) -> dict[str, Any]:
+    """The selected design over ``n_periods`` periods in the FMU-in-the-loop closed loop
+    (the native kernel, the study's tolerances, ``n_periods`` times its step budget),
+    sampled at ``kT``: :func:`drift_record`, amplitudes from the first period."""
+    from dataclasses import replace
+
+    x0 = problem.set_design(np.asarray(vector, dtype=float))
+    T = float(problem.task.horizon)
+    one = problem.simulate(x0)
+    amp = 0.5 * (np.nanmax(one.x, axis=0) - np.nanmin(one.x, axis=0))
+    loop = problem.loop
+    saved = loop.options
+    loop.options = replace(saved, max_steps=saved.max_steps * n_periods,
+                           time_budget=saved.time_budget * n_periods)
+    try:
+        res = loop.simulate(x0, n_periods * T, t_eval=T * np.arange(n_periods + 1))
+    finally:
+        loop.options = saved
+    out = drift_record(res.x, x0, amp, problem.state_names, res.status)
+    out["engine"] = "FMU in the loop (native kernel)"
+    return out
+
+
+def cosim_drift(ssp: str | Any, x0: ArrayLike, amplitude: ArrayLike, names: Sequence[str],
+                T: float, n_periods: int = 50, steps: Sequence[float] = (1e-3, 1e-4),
+                engine_name: str = "ecos") -> list[dict[str, Any]]:
+    """The exported SSP over ``n_periods`` periods in a co-simulation engine (default Ecos)
+    at each communication step ``h`` (a zero-order hold: the error is first order in
+    ``h``): :func:`drift_record` at ``kT`` plus ``h``, the engine and the wall seconds."""
+    from ..engines import engine
+
+    out = []
+    for h in steps:
+        t0 = time.perf_counter()
+        # one step past the end: the Ecos CSV stops at stopTime - h
+        stop = (round(n_periods * T / h) + 1) * h
+        r = engine(engine_name).simulate_ssp(ssp, outputs=[f"plant.{k}" for k in names],
+                                             stop_time=stop, step=h)
+        X = np.column_stack([r.values[f"plant.{k}"] for k in names])
+        idx = np.rint(T * np.arange(n_periods + 1) / h).astype(int)
+        idx = idx[idx < len(r.time)]
+        rec = drift_record(X[idx], x0, amplitude, names)
+        out.append(rec | {"step": h, "engine": engine_name,
+                          "seconds": time.perf_counter() - t0})
+    return out
