@@ -1,17 +1,4 @@
-"""Figures of a results folder [section 4]: objectives per generation, trajectories over one and
-many horizons, the control input, the matching residual, R_d along the trajectory and the
-Pareto front [section 4].
-
-Headless-safe: figures are :class:`matplotlib.figure.Figure` objects rendered by the Agg
-canvas, never through :mod:`matplotlib.pyplot`, so no display is needed whatever the backend.
-Each ``draw_*`` function draws into given axes (shared with the interactive viewer,
-:mod:`pyidapbc.viewer`); each ``plot_*`` function builds a figure and saves it (PNG; SVG on
-request).
-
-- :class:`Shown`: what the figures need of a design (its runs and closed forms, computed once
-  by :meth:`pyidapbc.design.Design.shown`; nothing is simulated here).
-- :func:`plot_results`: every figure of a results folder and one design.
-"""
+"""The ``draw_*`` functions: each draws into given axes (shared with :mod:`pyidapbc.viewer`)."""
 
 from __future__ import annotations
 
@@ -19,128 +6,23 @@ import itertools
 import math
 import textwrap
 from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from .search.select import knee_index
+from ..search.select import knee_index
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.collections import PathCollection
-    from matplotlib.figure import Figure
 
-    from .closed_loop import ClosedLoopResult
-    from .closedform import ClosedForms
-    from .design import Design, DesignRun
-
-__all__ = [
-    "Shown",
-    "draw_eta",
-    "draw_history",
-    "draw_input",
-    "draw_pairwise",
-    "draw_pareto",
-    "draw_periods",
-    "draw_rd",
-    "draw_states",
-    "plot_design",
-    "plot_history",
-    "plot_front",
-    "plot_pairwise",
-    "plot_pareto",
-    "plot_results",
-    "save_figure",
-    "warm_up",
-]
-
-FloatArray = NDArray[np.float64]
-
-OBJECTIVE_LABELS = {"task": r"$J_\mathrm{task}$",
-                    "matching": r"$J_\mathrm{mc}$ (mean $\|\eta\|^2$ on the region)",
-                    "complexity": "active terms"}
-
-
-def reference(results: Results) -> dict[str, Any]:
-    """The reference numbers the study names (``[reference]``: a paper's values), or {}."""
-    ref = results.study_dict.get("reference") or {}
-    return ref if isinstance(ref, dict) else {}
-
-
-# ====================================================================== one design
-@dataclass
-class Shown:
-    """A design as the figures and the report show it: computed by the design layer
-    (:meth:`Design.run`, :meth:`Design.closed_forms`), never re-simulated here."""
-
-    label: str  # "selected", "knee (#3)", "#2"
-    tag: str  # file name suffix: "" (selected), "-knee", "-design2"
-    index: int | None  # pareto.csv index, None for the selected design
-    x0: FloatArray
-    objectives: dict[str, float]
-    metrics: dict[str, float]
-    n_terms: int
-    run: DesignRun
-    forms: ClosedForms
-    design: Design | None = None
-
-    @property
-    def one(self) -> ClosedLoopResult:
-        return self.run.one
-
-    @property
-    def periods(self) -> ClosedLoopResult | None:
-        return self.run.periods
-
-    @property
-    def n_periods(self) -> int:
-        return self.run.n_periods
-
-    @property
-    def horizon(self) -> float:
-        return self.run.horizon
-
-    @property
-    def rd_min_eig(self) -> FloatArray:
-        return self.run.rd_min_eig
-
-    @property
-    def eta_sq(self) -> FloatArray:
-        return self.run.eta_sq
-
-
-class Results(Protocol):
-    """What the figures read of a results folder (:class:`pyidapbc.results.Results`, or the
-    view of one design: :meth:`pyidapbc.design.Design.view`)."""
-
-    dir: Path
-    summary: dict[str, Any]
-    study_dict: dict[str, Any]
-    pareto: list[dict[str, Any]]
-    history: list[dict[str, Any]]
-
-    @property
-    def name(self) -> str: ...
-
-    @property
-    def task(self) -> dict[str, Any]: ...
-
-    @property
-    def kind(self) -> str: ...
-
-    @property
-    def objectives(self) -> list[str]: ...
-
-    @property
-    def states(self) -> list[str]: ...
-
-    @property
-    def ok_rows(self) -> list[dict[str, Any]]: ...
-
-    def label(self, name: str) -> str: ...
+from .shown import (
+    OBJECTIVE_LABELS,
+    FloatArray,
+    Results,
+    Shown,
+    reference,
+)
 
 
 # ====================================================================== drawing helpers
@@ -384,7 +266,7 @@ def draw_pairwise(axes: Sequence[Axes], results: Results) -> None:
 
 def forms_text(results: Results, design: Shown, width: int = 70, max_lines: int = 4) -> str:
     """Rounded closed forms (4 significant digits) as wrapped, truncated plain text."""
-    from .closedform import round_expr
+    from ..closedform import round_expr
 
     f = design.forms
     lines: list[str] = []
@@ -454,122 +336,3 @@ def metrics_text(results: Results, design: Shown) -> str:
         if c.get("converged"):
             lines.append(f"{'corrected':>12s} = T {c['T']:.6g}, {c.get('stability')}")
     return "\n".join(lines)
-
-
-# ====================================================================== figures and files
-def new_figure(figsize: tuple[float, float]) -> Figure:
-    """A figure on the Agg canvas (no pyplot, no display)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def warm_up() -> None:
-    """Import matplotlib and load its fonts and math-text parser (what makes the first
-    figure slower than the others), e.g. while another process works."""
-    fig = new_figure((2, 2))
-    ax = fig.add_subplot()
-    ax.set_yscale("log")
-    ax.plot([1.0, 2.0], [1e-3, 1e2])
-    ax.set_ylabel(r"$\|\eta\|^2$")
-    fig.canvas.draw()
-
-
-#: Figure formats written by :func:`save_figure` (PNG by default; add "svg" on request).
-FORMATS: tuple[str, ...] = ("png",)
-
-
-def save_figure(fig: Figure, out: Path, name: str, dpi: int = 120,
-                formats: Sequence[str] | None = None) -> list[Path]:
-    """Save ``fig`` as ``out/name.<format>`` for each of ``formats`` (default
-    :data:`FORMATS`)."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for ext in formats or FORMATS:
-        path = out / f"{name}.{ext}"
-        tmp = path.with_name(f".{path.name}.tmp")
-        fig.savefig(tmp, format=ext, dpi=dpi)
-        tmp.replace(path)
-        paths.append(path)
-        fig.set_layout_engine("none")  # keep the layout of the first save: same in both files
-    return paths
-
-
-def plot_history(results: Results, out: Path,
-                 formats: Sequence[str] | None = None) -> list[Path]:
-    """Objectives per generation (the paper's loss figure)."""
-    fig = new_figure((10, 6.5))
-    axes = fig.subplots(2, 2).ravel()
-    draw_history(axes, results.history)
-    fig.suptitle(f"{results.name}: objectives over the search")
-    return save_figure(fig, out, "loss_history", formats=formats)
-
-
-def plot_pareto(results: Results, out: Path,
-                formats: Sequence[str] | None = None) -> list[Path]:
-    """The Pareto front (task vs matching) and the pairwise objective panels."""
-    return plot_front(results, out, formats) + plot_pairwise(results, out, formats)
-
-
-def plot_front(results: Results, out: Path,
-               formats: Sequence[str] | None = None) -> list[Path]:
-    """The Pareto front (task vs matching), ``pareto_front``."""
-    fig = new_figure((7.5, 5.5))
-    draw_pareto(fig.add_subplot(), results)
-    return save_figure(fig, out, "pareto_front", formats=formats)
-
-
-def plot_pairwise(results: Results, out: Path,
-                  formats: Sequence[str] | None = None) -> list[Path]:
-    """The pairwise objective panels, ``pareto_pairwise`` (none for one objective)."""
-    pairs = len(list(itertools.combinations(results.objectives, 2)))
-    if not pairs:
-        return []
-    fig = new_figure((4.6 * pairs, 4.2))
-    axes = np.atleast_1d(fig.subplots(1, pairs))
-    draw_pairwise(list(axes), results)
-    fig.suptitle(f"{results.name}: pairwise objectives (colour: number of terms)")
-    return save_figure(fig, out, "pareto_pairwise", formats=formats)
-
-
-def plot_design(results: Results, design: Shown, out: Path,
-                formats: Sequence[str] | None = None) -> list[Path]:
-    """Trajectory figures of one design: one period, ``n_periods`` periods, u, ||eta||^2,
-    min eig R_d.  File names end in ``design.tag``."""
-    n = len(results.states)
-    tag = design.tag
-    title = f"{results.name}, design {design.label}"
-    paths = []
-    fig = new_figure((7, 1.9 * n + 0.8))
-    axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
-    draw_states(list(axes), results, design)
-    fig.suptitle(f"{title}: states over one period T = {design.horizon:g} s")
-    paths += save_figure(fig, out, f"states_period{tag}", formats=formats)
-    if design.periods is not None:
-        fig = new_figure((11, 1.9 * n + 0.8))
-        axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
-        draw_periods(list(axes), results, design)
-        fig.suptitle(f"{title}: states over {design.n_periods} periods")
-        paths += save_figure(fig, out, f"states_{design.n_periods}_periods{tag}",
-                             formats=formats)
-    for name, draw, what in (("control_input", draw_input, "control input u(t)"),
-                             ("eta_sq", draw_eta, "matching residual along the orbit"),
-                             ("rd_min_eig", draw_rd, "min eigenvalue of R_d along the orbit")):
-        fig = new_figure((7, 3.6))
-        draw(fig.add_subplot(), results, design)
-        fig.suptitle(f"{title}: {what}", fontsize=10)
-        paths += save_figure(fig, out, f"{name}{tag}", formats=formats)
-    return paths
-
-
-def plot_results(results: Results, design: Shown, out: Path,
-                 formats: Sequence[str] | None = None) -> list[Path]:
-    """Write every figure into ``out``: ``loss_history``, ``pareto_front``,
-    ``pareto_pairwise`` and the design's ``states_period``, ``states_<n>_periods``,
-    ``control_input``, ``eta_sq``, ``rd_min_eig`` (names end in ``design.tag``), in each of
-    ``formats`` (default :data:`FORMATS`, PNG)."""
-    return plot_history(results, out, formats) + plot_pareto(results, out, formats) + \
-        plot_design(results, design, out, formats)
