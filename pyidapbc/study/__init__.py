@@ -24,17 +24,26 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .errors import Interrupted, UserError, cli_main
+from ..errors import Interrupted, UserError, cli_main
 
 if TYPE_CHECKING:
-    from .config import Study
+    from ..config import Study
+from .progress import (
+    Progress,
+    _setup_logging,
+)
+from .selection import (
+    _choose,
+    _designs,
+    _first_name,
+    _refine,
+    _sparsify,
+)
 
 log = logging.getLogger("pyidapbc.study")
 
 #: Exit status when ``search.require_certificate`` is set and no design is certified.
 EXIT_NOT_CERTIFIED = 3
-#: Distinct designs the selection certifies at most (about 2 s each for 4 states).
-MAX_CERTIFIED = 8
 #: periods of the long runs of a selected orbit (FMU loop and exported SSP) [issue 15]
 LONG_PERIODS = 50
 #: communication steps of the long co-simulation runs (a zero-order hold: first order in h)
@@ -59,81 +68,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-class Progress:
-    """A progress bar on a terminal, plain log lines otherwise."""
-
-    def __init__(self, phase: str, total: int, done: int = 0, unit: str = "gen") -> None:
-        self.phase, self.total, self.done = phase, total, done
-        self.start = time.perf_counter()
-        self.evals = 0
-        self.bar = None
-        if sys.stderr.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=done, desc=phase, unit=unit,
-                            dynamic_ncols=True)
-
-    def update(self, row: dict) -> None:
-        self.done = row["generation"]
-        self.evals += row.get("batch", 0)
-        shown = {k[7:]: v for k, v in row.items() if k.startswith("design_")}
-        text = " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in shown.items())
-        text += f" feasible={row.get('feasible', 0)}"
-        elapsed = time.perf_counter() - self.start
-        rate = row["evaluations_run"] / elapsed if elapsed > 0 else 0.0
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"{text} evals/s={rate:.0f}")
-            self.bar.update(self.done - self.bar.n)
-        else:
-            left = self.total - self.done
-            per = elapsed / max(1, row["generations_run"])
-            log.info("%s %d/%d %s evals/s=%.0f failures=%d eta=%.0fs", self.phase, self.done,
-                     self.total, text, rate, row["failures"], left * per)
-
-    def step(self, done: int, label: str) -> None:
-        """Advance a phase counted in items (refinement: designs)."""
-        elapsed = time.perf_counter() - self.start
-        if self.bar is not None:
-            self.bar.set_postfix_str(label)
-            self.bar.update(done - self.bar.n)
-        elif done < self.total:
-            eta = f"{elapsed / done * (self.total - done):.0f}s" if done else "?"
-            log.info("%s %d/%d %s eta=%s", self.phase, done + 1, self.total, label, eta)
-
-    def note(self, row: dict) -> None:
-        """Refinement progress within a design (called after every SLSQP iteration): the
-        plant simulations so far and the best task value, as they are."""
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"{row['design']} task={row['task']:.4g} "
-                                     f"simulations={row['simulations']}")
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _close_logging() -> None:
-    root = logging.getLogger("pyidapbc")
-    for h in list(root.handlers):
-        root.removeHandler(h)
-        h.close()
-
-
-def _setup_logging(out: Path) -> None:
-    root = logging.getLogger("pyidapbc")
-    root.setLevel(logging.INFO)
-    _close_logging()
-    fmt = logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S")
-    file_handler = logging.FileHandler(out / "run.log", encoding="utf-8")
-    file_handler.setFormatter(fmt)
-    console = logging.StreamHandler(sys.stderr)
-    console.setFormatter(logging.Formatter("%(message)s"))
-    root.addHandler(file_handler)
-    root.addHandler(console)
-
-
-#: The phase a run is in (named when it is interrupted).
 PHASE = ["setup"]
 
 
@@ -229,9 +163,9 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     """The whole study, written into ``out`` (the staging folder of ``folder``, a
     :class:`pyidapbc.resultsdir.RunFolder`, which is committed at the end); returns the
     summary written to ``summary.json``."""
-    from .builder import build_problem
-    from .search.evaluator import Evaluator
-    from .search.run import CHECKPOINT, load_checkpoint, search
+    from ..builder import build_problem
+    from ..search.evaluator import Evaluator
+    from ..search.run import CHECKPOINT, load_checkpoint, search
 
     t_start = time.perf_counter()
     started = time.time()
@@ -253,7 +187,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                      {k: round(v, 6) for k, v in eq.as_dict().items()},
                      [round(float(v), 6) for v in eq.u], ", ".join(eq.given))
         with _evaluator(Evaluator(problem, workers, dask), dask) as evaluator:
-            from . import results
+            from .. import results
 
             results.write_study_copy(out, study)
             bar = Progress("search", study.search.generations, state.generation if state else 0)
@@ -323,7 +257,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 t0 = time.perf_counter()
                 a = selected.analyze()
                 extra["analysis"] = a
-                from .analysis import long_run
+                from ..analysis import long_run
 
                 extra["long_run"] = {"fmu_loop": long_run(problem, selected.vector_unclipped(),
                                                           LONG_PERIODS)}
@@ -369,178 +303,6 @@ def _warn_wall_clock_stops(study: Any, history: list[dict]) -> int:
     return n
 
 
-def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
-    """Refine the picks of the front (``refine.select``); returns the refinements and the
-    candidates for selection (refined results first, then their starts)."""
-    from .search.refine import refine
-    from .search.select import pick
-
-    picks = pick(front, study.refine.select)
-    log.info("front: %d designs (%d failed, %d feasible); %s", len(front),
-             sum(e.failed for e in front), sum(e.feasible for e in front),
-             ", ".join(f"{k} task={front[i].objectives['task']:.3g} "
-                       f"matching={front[i].objectives['matching']:.3g}"
-                       for k, i in picks.items()))
-    refined: dict[str, Any] = {}
-    if study.refine.enabled:
-        seen: dict[int, str] = {}
-        bar = Progress("refine", len(picks), unit="design")
-        for k, (name, i) in enumerate(picks.items()):
-            bar.step(k, name)
-            if i in seen:  # the same design under two names: refine it once
-                refined[name] = refined[seen[i]]
-                continue
-            seen[i] = name
-            t0 = time.perf_counter()
-            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name,
-                       rho_max=getattr(study.task, "rho_max", None))
-            refined[name] = r
-            log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
-                     "(%d iterations, %d evaluations, %.1fs)", name,
-                     r.start.objectives["task"], r.result.objectives["task"],
-                     r.start.objectives["matching"], r.result.objectives["matching"],
-                     r.iterations, r.evaluations, time.perf_counter() - t0)
-        bar.step(len(picks), "done")
-        bar.close()
-    candidates = [r.result for r in refined.values()] + [front[i] for i in picks.values()]
-    return refined, candidates or front[:1]
-
-
-def _thresholds(study: Any) -> Any:
-    from .search.sparse import Thresholds
-
-    return Thresholds(study.refine.eps_matching, getattr(study.task, "rho_max", None),
-                      getattr(study.task, "closure_max", None), study.search.max_terms,
-                      study.refine.max_task)
-
-
-def _sparsify(study: Any, evaluator: Any, problem: Any) -> Any:
-    """The sparse refinement (``search.max_terms``) from the seed design of the dictionary
-    (``search.seed_hamiltonian``); None without a seed."""
-    import numpy as np
-
-    from .search.sparse import sparsify
-
-    seeds = problem.seed_vectors(2, np.random.default_rng(study.search.seed))
-    if problem.seed_design() is None:
-        log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
-        return None
-    th = _thresholds(study)
-    start = problem.evaluate(seeds[0], stability=th.rho_max is not None)
-    bar = Progress("sparse", 1, unit="design")
-    r = sparsify(evaluator, start, study.refine, th, progress=bar.note, label="sparse",
-                 max_iter=min(study.refine.sparse_iter, study.refine.max_iter))
-    bar.step(1, "done")
-    bar.close()
-    for e in r.path:
-        log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
-                 e.objectives["complexity"], e.objectives["task"], e.objectives["matching"],
-                 e.metrics.get("rho", float("nan")), e.metrics.get("closure", float("nan")),
-                 " (good)" if th.meets(e) else "")
-    return r
-
-
-def _design_row(e: Any) -> dict[str, Any]:
-    def num(v: Any) -> float | None:
-        return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
-
-    return {"n_terms": int(e.objectives["complexity"]), "task": num(e.objectives["task"]),
-            "matching": num(e.objectives["matching"]),
-            "mean_eta_sq": num(e.metrics.get("mean_eta_sq")), "rho": num(e.metrics.get("rho")),
-            "closure": num(e.metrics.get("closure")), "status": e.status}
-
-
-def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: Any) -> dict:
-    """``summary.json`` ``designs``: the sparsest good design (the sparse refinement's), the
-    best-task design among the refined candidates (with its rho), and the sparse path."""
-    from .search.refine import merit
-
-    th = _thresholds(study)
-    out: dict[str, Any] = {"thresholds": {"eps_matching": th.eps_matching, "rho_max": th.rho_max,
-                                          "closure_max": th.closure_max,
-                                          "max_terms": th.max_terms, "max_task": th.max_task}}
-    ok = [e for e in candidates if merit(e, th.eps_matching)[0] == 0]
-    if ok:
-        best = min(ok, key=lambda e: e.objectives["task"])
-        if th.rho_max is not None and "rho" not in best.metrics:
-            best = problem.evaluate(best.vector, inner=False, stability=True)
-        out["best_task"] = _design_row(best)
-    if sparse is not None:
-        out["sparsest_good"] = _design_row(sparse.best) if sparse.best is not None else None
-        out["sparse_path"] = [_design_row(e) | {"good": th.meets(e)} for e in sparse.path]
-    return out
-
-
-def _choose(study: Any, problem: Any, candidates: list, front: list | None = None,
-            sparse_best: Any = None) -> tuple[Any, Any]:
-    """The selected design: the sparsest good design of the sparse refinement when there is
-    one (``search.max_terms``); else, for a task with an equilibrium, the best-ranked
-    candidate that the certificate passes on the real plant, preferring one without warnings
-    (x0 outside the estimated region of attraction, H_d only locally minimal, the trajectory
-    leaving the region), then its robustness; else the best-ranked.  The rest of ``front``
-    backs the candidates up: when no refined design or pick passes (e.g. a refinement that
-    sped up the task's states and left another one slow), the best certified design of the
-    front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified."""
-    from .builder import certificate_options
-    from .design import Design
-    from .search.refine import merit
-
-    if not candidates:
-        raise UserError(f"{study.path}: the search produced no design")
-    eps = study.refine.eps_matching
-    ranked = sorted(candidates, key=lambda e: merit(e, eps))
-    if sparse_best is not None:  # the sparse one first; none with more terms than allowed
-        cap = study.search.max_terms
-        ranked = [sparse_best] + [e for e in ranked
-                                  if cap is None or e.objectives["complexity"] <= cap]
-    if problem.task.x_star is None:
-        return Design.from_evaluation(problem, ranked[0], "selected"), None
-    options = certificate_options(study)
-    chosen, certificate = None, None
-    tried: set[tuple[str, int]] = set()
-    backup = sorted((e for e in front or [] if not any(e is c for c in candidates)),
-                    key=lambda e: merit(e, eps))
-    n_ranked = len(ranked)
-    for k, e in enumerate(ranked + backup):
-        if not e.feasible:
-            continue
-        if chosen is not None and k >= n_ranked:
-            break  # a certified candidate with warnings beats the (worse) rest of the front
-        # the same design refined from several picks fails alike: certify it once
-        key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
-        if key in tried:
-            continue
-        if len(tried) == MAX_CERTIFIED:
-            break
-        tried.add(key)
-        d = Design.from_evaluation(problem, e, "selected")
-        cert = d.certify(options)
-        if not cert.certified:
-            log.info("candidate task=%.4g not certified: %s", e.objectives["task"],
-                     "; ".join(cert.failures))
-            continue
-        if chosen is None or not cert.warnings:
-            chosen, certificate = d, cert
-        if not cert.warnings:
-            break
-    if chosen is None:
-        chosen = Design.from_evaluation(problem, ranked[0], "selected")
-        certificate = chosen.certify(options)
-    if study.certificate.robustness > 0 and certificate is not None:
-        from .certificate import _robustness
-
-        certificate.add_robustness(_robustness(
-            problem, chosen.x0, problem.task.x_star,
-            study.certificate.long_run * problem.task.horizon, study.certificate.robustness))
-    return chosen, certificate
-
-
-def _first_name(refined: dict[str, Any], r: Any) -> str:
-    """The first pick name under which refinement ``r`` is recorded (a design picked twice is
-    refined once)."""
-    return next(k for k, v in refined.items() if v is r)
-
-
 def _write_phases(out: Path, phases: dict) -> None:
     """``timings.json``: wall seconds (and plant simulations where counted) per phase, for
     ``benchmarks/study_targets.py``."""
@@ -553,9 +315,9 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     """Figures, report.md and the exports of the selected design, from the design computed
     once; the results are already written, so a problem here is a warning, never a lost
     run.  Seconds per phase go into ``phases``."""
-    from .plots import plot_results
-    from .report import write_report
-    from .results import load_results
+    from ..plots import plot_results
+    from ..report import write_report
+    from ..results import load_results
 
     phases = {} if phases is None else phases
     t0 = time.perf_counter()
@@ -587,7 +349,7 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
         return
     t0 = time.perf_counter()
     try:  # the exported SSP over the long horizon in Ecos, at two communication steps
-        from .analysis import cosim_drift
+        from ..analysis import cosim_drift
 
         problem = selected.problem
         amp = [fmu_loop["amplitude"][k] for k in problem.state_names]
@@ -630,7 +392,7 @@ def study_from_args(args: argparse.Namespace) -> Study:
     (errors name the option) and checked against this machine's cores and memory."""
     import warnings
 
-    from .config import ConfigWarning, check_machine, load_study
+    from ..config import ConfigWarning, check_machine, load_study
 
     with warnings.catch_warnings(record=True) as doubts:
         warnings.simplefilter("always", ConfigWarning)
@@ -659,8 +421,8 @@ def main(argv: list[str] | None = None) -> int:
         check_dask_address(args.dask)
     workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
     out = Path(args.out) if args.out else study.output.dir
-    from .resultsdir import RunFolder
-    from .search.checkpoint import generation
+    from ..resultsdir import RunFolder
+    from ..search.checkpoint import generation
 
     folder = RunFolder(out, ["python", "-m", "pyidapbc.study", *(sys.argv[1:] if argv is None
                                                                   else argv)])
@@ -704,7 +466,3 @@ def main(argv: list[str] | None = None) -> int:
         if study.search.require_certificate:
             return EXIT_NOT_CERTIFIED
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

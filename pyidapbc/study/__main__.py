@@ -1,0 +1,7 @@
+"""``python -m pyidapbc.study STUDY.toml``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,193 @@
+"""Refinement of the picks, the sparse refinement, and the selection of the design a study hands
+over (certified on the real plant where the task has an equilibrium)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+from ..errors import UserError
+
+if TYPE_CHECKING:
+    pass
+
+from .progress import Progress
+
+log = logging.getLogger("pyidapbc.study")
+
+#: Distinct designs the selection certifies at most (about 2 s each for 4 states).
+MAX_CERTIFIED = 8
+
+
+def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
+    """Refine the picks of the front (``refine.select``); returns the refinements and the
+    candidates for selection (refined results first, then their starts)."""
+    from ..search.refine import refine
+    from ..search.select import pick
+
+    picks = pick(front, study.refine.select)
+    log.info("front: %d designs (%d failed, %d feasible); %s", len(front),
+             sum(e.failed for e in front), sum(e.feasible for e in front),
+             ", ".join(f"{k} task={front[i].objectives['task']:.3g} "
+                       f"matching={front[i].objectives['matching']:.3g}"
+                       for k, i in picks.items()))
+    refined: dict[str, Any] = {}
+    if study.refine.enabled:
+        seen: dict[int, str] = {}
+        bar = Progress("refine", len(picks), unit="design")
+        for k, (name, i) in enumerate(picks.items()):
+            bar.step(k, name)
+            if i in seen:  # the same design under two names: refine it once
+                refined[name] = refined[seen[i]]
+                continue
+            seen[i] = name
+            t0 = time.perf_counter()
+            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name,
+                       rho_max=getattr(study.task, "rho_max", None))
+            refined[name] = r
+            log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
+                     "(%d iterations, %d evaluations, %.1fs)", name,
+                     r.start.objectives["task"], r.result.objectives["task"],
+                     r.start.objectives["matching"], r.result.objectives["matching"],
+                     r.iterations, r.evaluations, time.perf_counter() - t0)
+        bar.step(len(picks), "done")
+        bar.close()
+    candidates = [r.result for r in refined.values()] + [front[i] for i in picks.values()]
+    return refined, candidates or front[:1]
+
+
+def _thresholds(study: Any) -> Any:
+    from ..search.sparse import Thresholds
+
+    return Thresholds(study.refine.eps_matching, getattr(study.task, "rho_max", None),
+                      getattr(study.task, "closure_max", None), study.search.max_terms,
+                      study.refine.max_task)
+
+
+def _sparsify(study: Any, evaluator: Any, problem: Any) -> Any:
+    """The sparse refinement (``search.max_terms``) from the seed design of the dictionary
+    (``search.seed_hamiltonian``); None without a seed."""
+    import numpy as np
+
+    from ..search.sparse import sparsify
+
+    seeds = problem.seed_vectors(2, np.random.default_rng(study.search.seed))
+    if problem.seed_design() is None:
+        log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
+        return None
+    th = _thresholds(study)
+    start = problem.evaluate(seeds[0], stability=th.rho_max is not None)
+    bar = Progress("sparse", 1, unit="design")
+    r = sparsify(evaluator, start, study.refine, th, progress=bar.note, label="sparse",
+                 max_iter=min(study.refine.sparse_iter, study.refine.max_iter))
+    bar.step(1, "done")
+    bar.close()
+    for e in r.path:
+        log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
+                 e.objectives["complexity"], e.objectives["task"], e.objectives["matching"],
+                 e.metrics.get("rho", float("nan")), e.metrics.get("closure", float("nan")),
+                 " (good)" if th.meets(e) else "")
+    return r
+
+
+def _design_row(e: Any) -> dict[str, Any]:
+    def num(v: Any) -> float | None:
+        return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+    return {"n_terms": int(e.objectives["complexity"]), "task": num(e.objectives["task"]),
+            "matching": num(e.objectives["matching"]),
+            "mean_eta_sq": num(e.metrics.get("mean_eta_sq")), "rho": num(e.metrics.get("rho")),
+            "closure": num(e.metrics.get("closure")), "status": e.status}
+
+
+def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: Any) -> dict:
+    """``summary.json`` ``designs``: the sparsest good design (the sparse refinement's), the
+    best-task design among the refined candidates (with its rho), and the sparse path."""
+    from ..search.refine import merit
+
+    th = _thresholds(study)
+    out: dict[str, Any] = {"thresholds": {"eps_matching": th.eps_matching, "rho_max": th.rho_max,
+                                          "closure_max": th.closure_max,
+                                          "max_terms": th.max_terms, "max_task": th.max_task}}
+    ok = [e for e in candidates if merit(e, th.eps_matching)[0] == 0]
+    if ok:
+        best = min(ok, key=lambda e: e.objectives["task"])
+        if th.rho_max is not None and "rho" not in best.metrics:
+            best = problem.evaluate(best.vector, inner=False, stability=True)
+        out["best_task"] = _design_row(best)
+    if sparse is not None:
+        out["sparsest_good"] = _design_row(sparse.best) if sparse.best is not None else None
+        out["sparse_path"] = [_design_row(e) | {"good": th.meets(e)} for e in sparse.path]
+    return out
+
+
+def _choose(study: Any, problem: Any, candidates: list, front: list | None = None,
+            sparse_best: Any = None) -> tuple[Any, Any]:
+    """The selected design: the sparsest good design of the sparse refinement when there is
+    one (``search.max_terms``); else, for a task with an equilibrium, the best-ranked
+    candidate that the certificate passes on the real plant, preferring one without warnings
+    (x0 outside the estimated region of attraction, H_d only locally minimal, the trajectory
+    leaving the region), then its robustness; else the best-ranked.  The rest of ``front``
+    backs the candidates up: when no refined design or pick passes (e.g. a refinement that
+    sped up the task's states and left another one slow), the best certified design of the
+    front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified."""
+    from ..builder import certificate_options
+    from ..design import Design
+    from ..search.refine import merit
+
+    if not candidates:
+        raise UserError(f"{study.path}: the search produced no design")
+    eps = study.refine.eps_matching
+    ranked = sorted(candidates, key=lambda e: merit(e, eps))
+    if sparse_best is not None:  # the sparse one first; none with more terms than allowed
+        cap = study.search.max_terms
+        ranked = [sparse_best] + [e for e in ranked
+                                  if cap is None or e.objectives["complexity"] <= cap]
+    if problem.task.x_star is None:
+        return Design.from_evaluation(problem, ranked[0], "selected"), None
+    options = certificate_options(study)
+    chosen, certificate = None, None
+    tried: set[tuple[str, int]] = set()
+    backup = sorted((e for e in front or [] if not any(e is c for c in candidates)),
+                    key=lambda e: merit(e, eps))
+    n_ranked = len(ranked)
+    for k, e in enumerate(ranked + backup):
+        if not e.feasible:
+            continue
+        if chosen is not None and k >= n_ranked:
+            break  # a certified candidate with warnings beats the (worse) rest of the front
+        # the same design refined from several picks fails alike: certify it once
+        key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
+        if key in tried:
+            continue
+        if len(tried) == MAX_CERTIFIED:
+            break
+        tried.add(key)
+        d = Design.from_evaluation(problem, e, "selected")
+        cert = d.certify(options)
+        if not cert.certified:
+            log.info("candidate task=%.4g not certified: %s", e.objectives["task"],
+                     "; ".join(cert.failures))
+            continue
+        if chosen is None or not cert.warnings:
+            chosen, certificate = d, cert
+        if not cert.warnings:
+            break
+    if chosen is None:
+        chosen = Design.from_evaluation(problem, ranked[0], "selected")
+        certificate = chosen.certify(options)
+    if study.certificate.robustness > 0 and certificate is not None:
+        from ..certificate import _robustness
+
+        certificate.add_robustness(_robustness(
+            problem, chosen.x0, problem.task.x_star,
+            study.certificate.long_run * problem.task.horizon, study.certificate.robustness))
+    return chosen, certificate
+
+
+def _first_name(refined: dict[str, Any], r: Any) -> str:
+    """The first pick name under which refinement ``r`` is recorded (a design picked twice is
+    refined once)."""
+    return next(k for k, v in refined.items() if v is r)
