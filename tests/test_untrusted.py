@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -271,6 +272,27 @@ def test_build_errors_are_one_line_and_leave_nothing(tmp_path, case, words):
     proc = run("pyidapbc.fmu", "build", model, "--out", str(out), env=env)
     assert_one_line(proc, *words)
     assert not (tmp_path / "new").exists(), "a failed build left its output folder"
+
+
+def test_a_stopped_compiler_leaves_no_temporary_file(tmp_path, monkeypatch):
+    """gcc writes its intermediate files (ccXXXX.s) into $TMPDIR and removes them itself,
+    unless it is killed (a timeout, a signal): then they go with the compiler's scratch
+    folder (a fresh-clone run left a ccXXXX.s after SIGTERM during a build)."""
+    from pyidapbc.errors import BuildError
+    from pyidapbc.native import run_compiler
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    cc = tmp_path / "leavingcc"
+    cc.write_text('#!/bin/sh\necho x > "$TMPDIR/ccLEFT.s"\nsleep 300\n')
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("PYIDAPBC_CC_TIMEOUT", "1")
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # re-read TMPDIR
+    with pytest.raises(BuildError, match="took more than 1 s"):
+        run_compiler(["-c", "x.c"], "a test")
+    assert list(tmp.iterdir()) == []
 
 
 def test_a_compiler_that_hangs_is_stopped_with_its_children(tmp_path):

@@ -62,12 +62,20 @@ def _kill_group(proc: subprocess.Popen) -> None:
 
 
 def run_compiler(args: list[str], what: str) -> str:
-    """Run ``$CC args``; returns its stderr (warnings) or raises a one-line BuildError."""
+    """Run ``$CC args``; returns its stderr (warnings) or raises a one-line BuildError.  The
+    compiler's own temporary files (``$TMPDIR``) go into a scratch folder that is removed
+    afterwards: a compiler killed by a timeout or a signal cannot clean them up itself."""
+    with scratch_dir("cc") as tmp:
+        return _run_compiler(args, what, {**os.environ, "TMPDIR": str(tmp)})
+
+
+def _run_compiler(args: list[str], what: str, env: dict[str, str]) -> str:
     cmd = [*compiler(), *args]
     timeout = compiler_timeout()
     try:  # its own process group: a timeout or Ctrl-C stops cc1, as, ld too, not just cc
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+                                stdin=subprocess.DEVNULL, text=True, start_new_session=True,
+                                env=env)
     except OSError as exc:
         raise BuildError(f"compiling {what}: cannot run {cmd[0]} ({exc.strerror})") from None
     try:
