@@ -1,28 +1,6 @@
-"""Stability of learned orbits: state transition matrix, monodromy, Floquet multipliers and
-differential correction [section 4.2.1].
-
-For the closed loop ``x' = F(x) = f(x) + g(x) beta(x) = f_d - eta`` [statefeedback] the state
-transition matrix ``Phi(t) = d phi(t; x0) / d x0`` [eq. STM] solves
-
-    Phi' = Df(x(t)) Phi,   Phi(0) = I                                        [eq. STM sys]
-
-together with ``x' = F(x)``.  Over one period ``T`` it is the monodromy matrix ``M = Phi(T)``;
-its eigenvalues are the Floquet multipliers.  On a periodic orbit ``M F(x0) = F(x0)``: one
-multiplier (the *trivial* one, eigenvector along the flow) is 1, and the orbit is orbitally
-asymptotically stable when all others lie inside the unit circle [hartman2002ordinary].
-
-- :func:`closed_loop_field`, :func:`lambdify_field`: ``F`` and ``Df`` in closed form (sympy,
-  from :func:`pyidapbc.export.closed_forms`) and as numpy callables; :func:`fmu_jacobian`:
-  the same ``Df`` through the FMU (a cross-check of the closed forms).
-- :func:`state_transition`, :func:`monodromy`: eq. STM sys integrated with DOP853.
-- :func:`floquet`: multipliers, the trivial one, a verdict.
-- :func:`differential_correction`: Newton shooting from a near-periodic ``(x0, T)`` to a
-  periodic orbit of the closed loop.
-- :func:`period_drift`: how far the orbit wanders over many periods (the paper shows 15).
-- :func:`analyze`: the ``summary.json`` additions for one design of a study.
-
-Everything is generic in ``n`` states and ``m`` inputs; plain sympy fields (no FMU) work too.
-"""
+"""The orbit-stability functions of :mod:`pyidapbc.analysis` (the method and the equations
+there): closed-loop field, state transition matrix, Floquet multipliers, differential
+correction, drift over many periods [section 4.2.1]."""
 
 from __future__ import annotations
 
