@@ -83,6 +83,41 @@ def test_the_stability_constraint_holds_in_the_refinement(orbit):
         assert problem.stability(problem.x0(le)) <= rho_max + 1e-9
 
 
+def test_rho_gradient_agrees_with_central_differences(orbit):
+    """The eigenvalue derivative of rho (parameter sensitivities differenced along the
+    dominant Floquet eigenvector) against central differences of rho itself, over every
+    active coefficient and the learned initial charge; and the task's run records the same
+    rho as a monodromy run of its own."""
+    from pyidapbc.search.chart import _Chart
+
+    problem, e = orbit
+    run = _Pass(problem, e.vector, type("Cfg", (), {"max_iter": 1}), None, "t", rho_max=0.94)
+    chart = _Chart(problem, run.act, run.theta)
+    z = np.concatenate([np.zeros(chart.dim), run.learned])
+    run._run(z, chart)
+    x, _ = chart.point(z[:chart.dim])
+    key = x.tobytes() + run.learned.tobytes()
+    rho = run._rho_cache[key]
+    problem.target.theta, problem.target.masks = np.where(run.masks, run.theta, 0.0), run.masks
+    assert rho == pytest.approx(problem.stability(problem.x0(run.learned)), rel=1e-12)
+    g = run._rho_gradient(x, run.learned)
+    k, h = run.act.size, 1e-5
+    fd = np.zeros(k + run.learned.size)
+    for j in range(fd.size):
+        vals = []
+        for sign in (1.0, -1.0):
+            xa, le = x.copy(), run.learned.copy()
+            if j < k:
+                xa[j] += sign * h
+            else:
+                le[j - k] += sign * h
+            run._rho_cache.clear()
+            vals.append(run._rho(xa, le))
+        fd[j] = (vals[0] - vals[1]) / (2 * h)
+    assert np.max(np.abs(fd)) > 0.1
+    assert np.max(np.abs(g - fd)) <= 1e-5 * np.max(np.abs(fd))
+
+
 def test_free_terms_keep_the_matching(orbit):
     problem, e = orbit
     theta, masks, learned = problem.genome.decode(e.vector)
@@ -170,3 +205,21 @@ def test_report_lists_the_sparsest_good_design(tmp_path):
     text = "\n".join(_designs(R) + _long_run(R))
     assert "| sparsest good | 12 |" in text and "| best task (refined) | 213 |" in text
     assert "Drift over 2 periods" in text and "FMU in the loop" in text
+
+
+def test_shortfall_is_zero_exactly_when_the_thresholds_are_met():
+    from pyidapbc.search.problem import Evaluation
+
+    th = Thresholds(1e-8, rho_max=0.94, closure_max=1e-5, max_terms=15, max_task=0.01)
+
+    def ev(rho: float, closure: float, task: float = 0.005, mc: float = 1e-20) -> Evaluation:
+        return Evaluation({"task": task, "matching": mc, "complexity": 17}, np.zeros(1), "ok",
+                          {"rho": rho, "closure": closure}, 0.0, "ok")
+
+    good = ev(0.9, 9e-6)
+    assert th.meets(good, terms=False) and th.shortfall(good) == 0.0
+    unstable, open_orbit = ev(0.99, 9e-6), ev(0.9, 1e-3)
+    assert not th.meets(unstable, terms=False) and th.shortfall(unstable) > 0.0
+    assert th.shortfall(open_orbit) == pytest.approx(2.0)  # two decades of closure
+    assert th.shortfall(ev(0.9, 9e-6, mc=1e-6)) == pytest.approx(2.0)
+    assert th.shortfall(ev(0.99, 1e-4)) > th.shortfall(ev(0.99, 9e-6))

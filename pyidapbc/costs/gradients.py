@@ -39,6 +39,14 @@ def _interp_weights(tau: FloatArray, s: float) -> tuple[int, int, float, float]:
     return j, j + 1, 1.0 - b, b
 
 
+def _interp_weights_many(tau: FloatArray, s: FloatArray
+                         ) -> tuple[np.ndarray, np.ndarray, FloatArray, FloatArray]:
+    """:func:`_interp_weights` for every point of ``s`` at once."""
+    j = np.clip(np.searchsorted(tau, s, side="right") - 1, 0, len(tau) - 2)
+    b = np.clip((s - tau[j]) / (tau[j + 1] - tau[j]), 0.0, 1.0)
+    return j, j + 1, 1.0 - b, b
+
+
 def _columns(traj: Trajectory, selector: Selector) -> list[int]:
     def index(s: int | str) -> int:
         if isinstance(s, str):
@@ -92,13 +100,12 @@ def _grad_eigen(traj: Trajectory, gx: FloatArray, *, q: Selector, p: Selector,
     for sel, gain, sg in ((q, float(lambda1), -1.0), (p, float(lambda1) * float(alpha2), sign_p)):
         cols = _columns(traj, sel)
         y = traj.x[:, cols]
-        best, arg = -np.inf, 0.0
-        for si in s:  # the sup over the mirrored samples: its argmax
-            i, j, a, b = _interp_weights(tau, si)
-            k, k1, c, d = _interp_weights(tau, Tp - si)
-            v = float(np.sum(np.abs(a * y[i] + b * y[j] + sg * (c * y[k] + d * y[k1]))))
-            if v > best:
-                best, arg = v, si
+        # the sup over the mirrored samples: its argmax (the first of equal values)
+        I0, J, A, B = _interp_weights_many(tau, s)
+        K, K1, C, D = _interp_weights_many(tau, Tp - s)
+        v = np.sum(np.abs(A[:, None] * y[I0] + B[:, None] * y[J]
+                          + sg * (C[:, None] * y[K] + D[:, None] * y[K1])), axis=1)
+        arg = float(s[int(np.argmax(v))])
         i, j, a, b = _interp_weights(tau, arg)
         k, k1, c, d = _interp_weights(tau, Tp - arg)
         sgn = np.sign(a * y[i] + b * y[j] + sg * (c * y[k] + d * y[k1]))

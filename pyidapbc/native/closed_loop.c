@@ -111,18 +111,23 @@ typedef struct {
     int *e_start;     /* nE + 1 */
     double *W;        /* polynomial table: nX x (n + nE), dH_d/dx and the entries per monomial */
     int *rows, n_rows; /* monomials with a nonzero row of W */
+    /* per simulation, for the derivative path: the terms whose features are needed (a
+     * nonzero coefficient in some block, or a sensitivity parameter) and the terms with a
+     * nonzero H_d coefficient (their Hessians); sel = 0: every term (cl_jacobian) */
+    int *need, n_need, *hk, n_hk, sel;
 } Ctx;
 
 /* ---------------------------------------------------------------- features */
 static void poly_features(const Problem *P, const double *x, double *phi, double *dphi,
-                          double *d2phi) {
+                          double *d2phi, const int *list, int nl, const int *hlist, int nh) {
     double pw[MAXN][MAXDEG + 1];
     const int n = P->n;
     for (int i = 0; i < n; i++) {
         pw[i][0] = 1.0;
         for (int d = 1; d <= MAXDEG; d++) pw[i][d] = pw[i][d - 1] * x[i];
     }
-    for (int k = 0; k < P->T; k++) {
+    for (int q = 0; q < nl; q++) {
+        const int k = list ? list[q] : q;
         const int *e = P->E + k * n;
         double v = 1.0;
         for (int i = 0; i < n; i++) v *= pw[i][e[i]];
@@ -137,7 +142,11 @@ static void poly_features(const Problem *P, const double *x, double *phi, double
                 if (j != i) g *= pw[j][e[j]];
             dphi[k * n + i] = g;
         }
-        if (!d2phi) continue;
+    }
+    if (!d2phi) return;
+    for (int q = 0; q < nh; q++) {
+        const int k = hlist ? hlist[q] : q;
+        const int *e = P->E + k * n;
         double *h = d2phi + (size_t)k * n * n;
         for (int i = 0; i < n; i++)
             for (int j = i; j < n; j++) {
@@ -161,8 +170,11 @@ static void features(const Ctx *C, const double *x, int second) {
     const Problem *P = C->P;
     if (P->feat)
         ((FeatureFn)P->feat)(x, C->phi, C->dphi, second ? C->d2phi : NULL);
+    else if (C->sel)
+        poly_features(P, x, C->phi, C->dphi, second ? C->d2phi : NULL, C->need, C->n_need,
+                      C->hk, C->n_hk);
     else
-        poly_features(P, x, C->phi, C->dphi, second ? C->d2phi : NULL);
+        poly_features(P, x, C->phi, C->dphi, second ? C->d2phi : NULL, NULL, P->T, NULL, P->T);
 }
 
 static double dot(const double *a, const double *b, int T) {
@@ -321,7 +333,39 @@ static int prepare_tables(Ctx *C) {
     return 0;
 }
 
+/* the term lists of the derivative path (once per simulation with sensitivities) */
+static int prepare_terms(Ctx *C) {
+    const Problem *P = C->P;
+    const int T = P->T, nE = P->nJ + P->nR;
+    char *mark = calloc((size_t)T, 1);
+    C->need = malloc(sizeof(int) * (size_t)T);
+    C->hk = malloc(sizeof(int) * (size_t)T);
+    if (!mark || !C->need || !C->hk) {
+        free(mark);
+        return -1;
+    }
+    C->n_hk = C->n_need = 0;
+    for (int k = 0; k < T; k++)
+        if (P->th_H[k] != 0.0) {
+            mark[k] = 1;
+            C->hk[C->n_hk++] = k;
+        }
+    for (int e = 0; e < nE; e++) {
+        const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
+        for (int k = 0; k < T; k++) mark[k] |= th[k] != 0.0;
+    }
+    for (int p = 0; p < P->P; p++)
+        if (P->par[p] >= 0) mark[P->par[p] % T] = 1;
+    for (int k = 0; k < T; k++)
+        if (mark[k]) C->need[C->n_need++] = k;
+    free(mark);
+    C->sel = 1;
+    return 0;
+}
+
 static void free_tables(Ctx *C) {
+    free(C->need);
+    free(C->hk);
     free(C->h_idx);
     free(C->h_val);
     free(C->e_idx);
@@ -342,20 +386,36 @@ static void target(Ctx *C, const double *x, double *f_d, int deriv) {
     }
     features(C, x, deriv);
     const double *phi = C->phi, *dphi = C->dphi;
+    const int nh = C->sel ? C->n_hk : T;
     for (int i = 0; i < n; i++) {
         double s = 0.0;
-        for (int k = 0; k < T; k++) s += P->th_H[k] * dphi[k * n + i];
+        for (int q = 0; q < nh; q++) {
+            const int k = C->sel ? C->hk[q] : q;
+            s += P->th_H[k] * dphi[k * n + i];
+        }
         C->dH[i] = s;
     }
     for (int e = 0; e < nE; e++) {
-        const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
-        C->vals[e] = dot(th, phi, T);
-        if (deriv)
+        if (C->sel) { /* the nonzero coefficients of the entry (prepare_tables) */
+            double v = 0.0;
+            for (int q = C->e_start[e]; q < C->e_start[e + 1]; q++)
+                v += C->e_val[q] * phi[C->e_idx[q]];
+            C->vals[e] = v;
             for (int j = 0; j < n; j++) {
                 double s = 0.0;
-                for (int k = 0; k < T; k++) s += th[k] * dphi[k * n + j];
+                for (int q = C->e_start[e]; q < C->e_start[e + 1]; q++)
+                    s += C->e_val[q] * dphi[C->e_idx[q] * n + j];
                 C->dvals[e * n + j] = s;
             }
+            continue;
+        }
+        const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
+        C->vals[e] = dot(th, phi, T);
+        for (int j = 0; j < n; j++) {
+            double s = 0.0;
+            for (int k = 0; k < T; k++) s += th[k] * dphi[k * n + j];
+            C->dvals[e * n + j] = s;
+        }
     }
     assemble_M(C);
     for (int i = 0; i < n; i++) {
@@ -368,7 +428,10 @@ static void target(Ctx *C, const double *x, double *f_d, int deriv) {
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) {
             double s = 0.0;
-            for (int k = 0; k < T; k++) s += P->th_H[k] * C->d2phi[((size_t)k * n + i) * n + j];
+            for (int q = 0; q < nh; q++) {
+                const int k = C->sel ? C->hk[q] : q;
+                s += P->th_H[k] * C->d2phi[((size_t)k * n + i) * n + j];
+            }
             Hs[i][j] = s;
         }
     for (int j = 0; j < n; j++) {
@@ -798,7 +861,7 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         free(pool);
         return BAD_PROBLEM;
     }
-    if (prepare_tables(&C) != 0) {
+    if (prepare_tables(&C) != 0 || prepare_terms(&C) != 0) {
         free_tables(&C);
         free(pool);
         return NO_MEMORY;

@@ -49,6 +49,7 @@ from scipy.optimize import minimize
 from ..matching import _damping_rows, _hessian
 from .chart import _Chart
 from .evaluator import Evaluator
+from .genome import floquet_radius
 from .problem import PENALTY, DesignProblem, Evaluation
 
 log = logging.getLogger("pyidapbc.refine")
@@ -58,9 +59,10 @@ log = logging.getLogger("pyidapbc.refine")
 DAMPING_FLOOR = 1e-9
 #: rho of a design whose monodromy run failed (far outside any rho_max)
 RHO_FAILED = 10.0
-#: forward-difference step of rho in the chart coordinates (coefficient units); the
-#: monodromy is accurate to ~rtol, so the gradient to ~rtol / step
-RHO_FD_STEP = 1e-5
+#: step along the dominant Floquet eigenvector in x0 (unit vector, state units) of the
+#: central difference that turns the parameter sensitivities into ``dM/dp v``: its
+#: truncation error ~ step^2, its integration noise ~ rtol / step
+RHO_X0_STEP = 1e-4
 #: the gradient of the stability constraint is computed only within this distance of
 #: rho_max (farther inside, SLSQP sees it as constant; a step that crosses it is seen at the
 #: next iterate, and a design is accepted as the best only when it is stable)
@@ -123,6 +125,13 @@ class _Pass:
         lo, hi = genome.bounds
         self.l_lo, self.l_hi = lo[genome.size - n_learn:], hi[genome.size - n_learn:]
         self.params = [int(i) for i in self.act] + [-1 - i for i in self.learn_idx]
+        n = problem.plant.n
+        # with rho_max, the task's run also carries dx(T)/dx0 of the other states: the
+        # monodromy (and rho) of every design the pass visits, without a run of its own
+        self.other_x0 = [i for i in range(n) if i not in set(self.learn_idx)] \
+            if rho_max is not None else []
+        self._run_params = self.params + [-1 - i for i in self.other_x0]
+        self._mono: dict[bytes, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self.simulations = 0
         self.iterations = 0
         self.best: tuple[float, np.ndarray, np.ndarray] | None = None  # task, theta, learned
@@ -164,14 +173,17 @@ class _Pass:
             p.target.theta = theta
             p.target.masks = self.masks
             x0 = p.x0(learned)
-            value, grad, res = p.task_gradient(x0, self.params)
+            value, grad, res = p.task_gradient(x0, self._run_params)
             self.simulations += 1
             if not math.isfinite(value) or res.S is None:
                 out = fail
             else:
                 k = self.act.size
+                if self.rho_max is not None:
+                    self._monodromy(x, learned, x0, res.S[-1])
+                grad = grad[:len(self.params)]
                 r = res.x[-1] - x0
-                dr = res.S[-1].copy()  # (n, P)
+                dr = res.S[-1][:, :len(self.params)].copy()  # (n, P)
                 for j, i in enumerate(self.learn_idx):
                     dr[i, k + j] -= 1.0
                 g_cl = 2.0 * (r @ dr)
@@ -197,6 +209,20 @@ class _Pass:
         return all(v >= -1e-9 for v in self._inequalities(theta)[0])
 
     # -- orbital stability: rho <= rho_max (issue 15) ----------------------------------------
+    def _monodromy(self, xa: FloatArray, learned: FloatArray, x0: FloatArray,
+                   S_T: FloatArray) -> None:
+        """Record ``rho`` and the monodromy ``M = dx(T)/dx0`` of the design at ``(xa,
+        learned)`` from the task's run (its sensitivities end with the x0 columns)."""
+        k = self.act.size
+        cols = {i: k + j for j, i in enumerate(self.learn_idx)}
+        cols |= {i: len(self.params) + j for j, i in enumerate(self.other_x0)}
+        M = S_T[:, [cols[i] for i in range(len(x0))]]
+        flow = self.problem.loop.evaluate(np.asarray(x0, dtype=float))[0]
+        rho = floquet_radius(M, flow)
+        key = xa.tobytes() + learned.tobytes()
+        self._rho_cache[key] = rho if math.isfinite(rho) else RHO_FAILED
+        self._mono[key] = (M, flow, S_T[:, :len(self.params)])
+
     def _rho(self, xa: FloatArray, learned: FloatArray) -> float:
         """``rho`` (:meth:`DesignProblem.stability`) of the design with active coefficients
         ``xa``; a failed run counts as ``RHO_FAILED``."""
@@ -212,19 +238,69 @@ class _Pass:
             self._rho_cache[key] = rho if math.isfinite(rho) else RHO_FAILED
         return self._rho_cache[key]
 
+    def _rho_gradient(self, xa: FloatArray, learned: FloatArray) -> FloatArray | None:
+        """``d rho / d(active coefficients, learned x0)`` of the design at ``(xa, learned)``
+        (whose task run recorded its monodromy ``M``), by the eigenvalue derivative
+        [first-order perturbation of a simple eigenvalue]: with ``M v = mu v`` and ``u`` the
+        row of ``V^-1`` (``u v = 1``), ``d mu / dp = u (dM/dp) v`` and ``d|mu| = Re(conj(mu)
+        d mu) / |mu|``.  ``(dM/dp) v = d/dx0 (dx(T)/dp) v`` is the central difference of the
+        parameter sensitivities from ``x0 +- h v`` (real and imaginary parts of ``v``): two
+        or four runs, whatever the number of coefficients.  None when a run fails."""
+        key = xa.tobytes() + learned.tobytes()
+        if key not in self._mono:
+            return None
+        M, flow, _ = self._mono[key]
+        mu, V = np.linalg.eig(M)
+        cos = np.abs(V.conj().T @ flow) / (np.linalg.norm(V, axis=0) * np.linalg.norm(flow))
+        rest = [i for i in range(mu.size) if i != int(np.argmax(cos))]
+        if not rest:
+            return None
+        d = max(rest, key=lambda i: abs(mu[i]))
+        v = V[:, d] / np.linalg.norm(V[:, d])
+        try:
+            u = np.linalg.inv(V)[d] * (np.linalg.norm(V[:, d]))  # u v = 1 for the unit v
+        except np.linalg.LinAlgError:
+            return None
+        p = self.problem
+        theta = self.theta.copy()
+        theta[self.act] = xa
+        p.target.theta = theta
+        p.target.masks = self.masks
+        x0 = p.x0(learned)
+        h = RHO_X0_STEP
+        dMv = np.zeros((M.shape[0], len(self.params)), dtype=complex)
+        for part, unit in ((v.real, 1.0), (v.imag, 1j)):
+            if not np.any(part):
+                continue
+            S = []
+            for sign in (1.0, -1.0):
+                res = p.loop.simulate(x0 + sign * h * part, p.task.horizon, n_output=2,
+                                      sensitivities=self.params)
+                self.simulations += 1
+                if not res.ok or res.S is None:
+                    return None
+                S.append(res.S[-1])
+            dMv += unit * (S[0] - S[1]) / (2.0 * h)
+        dmu = u @ dMv
+        m = mu[d]
+        return np.real(np.conj(m) * dmu) / max(abs(m), 1e-300)
+
     def _stable(self, xa: FloatArray, learned: FloatArray) -> bool:
         return self.rho_max is None or self._rho(xa, learned) <= self.rho_max
 
     def _stability_constraint(self, chart: _Chart) -> dict:
-        """``rho_max - rho >= 0`` with a forward-difference gradient in the chart (the
-        chart's linearisation ``theta + h dtheta/dw``; one monodromy run per coordinate)."""
+        """``rho_max - rho >= 0`` with the eigenvalue gradient of :meth:`_rho_gradient`
+        through the chart (``dtheta/dw``)."""
         assert self.rho_max is not None
         rho_max = self.rho_max
 
         def fun(z: FloatArray) -> float:
             w, learned = self._split(z, chart)
             x, _ = chart.point(w)
-            return rho_max - (RHO_FAILED if x is None else self._rho(x, learned))
+            if x is None:
+                return rho_max - RHO_FAILED
+            self._run(z, chart)  # the task's run records rho
+            return rho_max - self._rho(x, learned)
 
         def jac(z: FloatArray) -> FloatArray:
             w, learned = self._split(z, chart)
@@ -232,16 +308,16 @@ class _Pass:
             out = np.zeros(z.size)
             if x is None or D is None:
                 return out
+            self._run(z, chart)
             r0 = self._rho(x, learned)
             if r0 < rho_max - RHO_INACTIVE:
                 return out  # far inside: the linearisation is the constant, no runs needed
-            h = RHO_FD_STEP
-            for j in range(chart.dim):
-                out[j] = -(self._rho(x + h * D[:, j], learned) - r0) / h
-            for i in range(learned.size):
-                lp = learned.copy()
-                lp[i] += h
-                out[chart.dim + i] = -(self._rho(x, lp) - r0) / h
+            g = self._rho_gradient(x, learned)
+            if g is None:
+                return out
+            k = self.act.size
+            out[:chart.dim] = -(g[:k] @ D)
+            out[chart.dim:] = -g[k:]
             return out
 
         return {"type": "ineq", "fun": fun, "jac": jac}

@@ -51,6 +51,22 @@ class Thresholds:
         return not (terms and self.max_terms is not None
                     and e.objectives["complexity"] > self.max_terms)
 
+    def shortfall(self, e: Evaluation) -> float:
+        """How far ``e`` is from meeting the thresholds but the term count: the sum of its
+        relative excesses (log10 for the matching and closure), 0 when it meets them; inf
+        for an infeasible or failed design."""
+        if not e.feasible or e.failed:
+            return math.inf
+        out = max(0.0, math.log10(max(e.objectives["matching"], 1e-300) / self.eps_matching))
+        if self.max_task is not None:
+            out += max(0.0, e.objectives["task"] / self.max_task - 1.0)
+        if self.rho_max is not None:
+            out += max(0.0, e.metrics.get("rho", math.inf) / self.rho_max - 1.0)
+        if self.closure_max is not None:
+            c = e.metrics.get("closure", math.inf)
+            out += max(0.0, math.log10(max(c, 1e-300) / self.closure_max))
+        return out
+
 
 @dataclass
 class Sparsified:
@@ -103,7 +119,9 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     ``max_terms`` at a time, then one by one), match the pruned design again by the inner
     problem, and refine again; a removal that loses the matching is retried on the next
     weakest single term, up to the strongest, and once the design is good a removal whose
-    refinement is not good is undone and the next tried (at most :data:`BACKTRACK`).
+    refinement is not good is undone and the next tried (at most :data:`BACKTRACK`; above
+    ``max_terms``, where no design of the path is good yet, pruning then goes on from the
+    removal closest to the thresholds, :meth:`Thresholds.shortfall`).
     ``grow``: first switch on the :func:`free_terms` of the start."""
     problem = evaluator.local
     genome = problem.genome
@@ -168,6 +186,7 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
         # tried (at most BACKTRACK), so that pruning never trades a good design for a bad one
         nxt: Evaluation | None = None
         tries = 0
+        tried: list[Evaluation] = []
         for attempt in range(len(order) - k + 1):
             drop = order[:k] if attempt == 0 else [order[k - 1 + attempt]]
             keep = masks.copy()
@@ -181,9 +200,17 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
             if not cand.failed and (not good_now or thresholds.meets(cand, terms=False)):
                 nxt = cand
                 break
+            tried.append(cand)
             tries += 1
             if tries >= BACKTRACK or rounds >= max_rounds:
                 break
+        if nxt is None and tried and thresholds.max_terms is not None \
+                and n > thresholds.max_terms:
+            # above max_terms no design of the path is good yet: stopping would leave none,
+            # so pruning goes on from the removal that came closest to the thresholds
+            closest = min(tried, key=thresholds.shortfall)
+            if math.isfinite(thresholds.shortfall(closest)):
+                nxt = closest
         if nxt is None:
             break
         e = nxt
