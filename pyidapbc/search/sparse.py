@@ -25,6 +25,7 @@ from .refine import (
 log = logging.getLogger("pyidapbc.refine")
 
 
+
 @dataclass(frozen=True)
 class Thresholds:
     """What a *good* design meets: matching ``J_mc <= eps_matching``, the task's
@@ -140,9 +141,9 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     def refined(v: np.ndarray) -> Evaluation:
         """One round's refinement: a pass on the task (and rho), then, when the orbit does
         not close, passes with the closure constraint tightened by CLOSURE_STEP per pass
-        (by 2 after a pass that does not reach it) down to closure_max (continuation: SLSQP
-        seldom finds the final feasible set from a far start; a pass that finds no feasible
-        point returns its start)."""
+        (by 2 after a pass that does not reach it, unless that is the same goal) down to
+        closure_max (continuation: SLSQP seldom finds the final feasible set from a far
+        start; a pass that finds no feasible point returns its start)."""
         e, nit, ns = _pass(evaluator, v, config, progress, label, thresholds.rho_max, it_cap)
         counts["iterations"] += nit
         counts["evaluations"] += ns
@@ -157,12 +158,16 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                                it_cap, goal)
             counts["iterations"] += nit
             counts["evaluations"] += ns
+            log.debug("sparse: closure pass to %.3g from %.3g: %.3g after %d iterations", goal,
+                      closure, c.metrics.get("closure", math.nan), nit)
             if not c.failed and c.metrics.get("closure", math.inf) <= goal:
                 e, step, misses = c, CLOSURE_STEP, 0
-            else:  # a smaller step when this one does not reach; two misses end it
-                step, misses = 0.5, misses + 1
-                if misses >= 2:
-                    break
+                continue
+            # a looser goal when this one is not reached; the same goal again from the same
+            # start would only repeat the pass; two misses end it
+            step, misses = 0.5, misses + 1
+            if misses >= 2 or max(cmax, step * closure) <= goal:
+                break
         return e
 
     e = refined(v)
@@ -197,6 +202,10 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                 continue  # the removal loses the matching
             cand = refined(pruned.vector)
             rounds += 1
+            log.debug("sparse: %d terms without %s: task %.4g, rho %.4g, closure %.3g%s", n,
+                      [problem.target.param_names[i] for i in drop], cand.objectives["task"],
+                      cand.metrics.get("rho", math.nan), cand.metrics.get("closure", math.nan),
+                      " (good)" if thresholds.meets(cand, terms=False) else "")
             if not cand.failed and (not good_now or thresholds.meets(cand, terms=False)):
                 nxt = cand
                 break

@@ -36,8 +36,8 @@ from .selection import (
     _choose,
     _designs,
     _first_name,
-    _refine,
     _sparsify,
+    _start_refine,
 )
 
 log = logging.getLogger("pyidapbc.study")
@@ -217,18 +217,23 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             results.write_pareto(out, problem, front)
             results.write_history(out, result.history)
             _enter("refinement")
-            refined, candidates = _refine(study, evaluator, front)
-            phases["refinement"] = {
-                "seconds": time.perf_counter() - t_refine,
-                "evaluations": sum(r.evaluations for k, r in refined.items()
-                                   if k == _first_name(refined, r))}
+            do_sparse = study.search.max_terms is not None and study.refine.enabled
+            # the sparse refinement starts from the seed, not from the front: with workers,
+            # the picks are refined in them meanwhile
+            finish = _start_refine(study, evaluator, front, background=do_sparse)
             sparse = None
-            if study.search.max_terms is not None and study.refine.enabled:
+            if do_sparse:
                 _enter("sparse refinement")
                 t0 = time.perf_counter()
                 sparse = _sparsify(study, evaluator, problem)
                 phases["sparse"] = {"seconds": time.perf_counter() - t0,
                                     "evaluations": sparse.evaluations if sparse else 0}
+            refined, candidates, refine_seconds = finish()
+            phases["refinement"] = {
+                "seconds": refine_seconds,
+                "evaluations": sum(r.evaluations for k, r in refined.items()
+                                   if k == _first_name(refined, r))}
+            phases["refine_and_sparse"] = {"seconds": time.perf_counter() - t_refine}
             _enter("certification")
             t0 = time.perf_counter()
             best = sparse.best if sparse is not None else None

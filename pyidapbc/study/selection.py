@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from ..errors import UserError
@@ -21,9 +22,25 @@ log = logging.getLogger("pyidapbc.study")
 MAX_CERTIFIED = 8
 
 
-def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
-    """Refine the picks of the front (``refine.select``); returns the refinements and the
-    candidates for selection (refined results first, then their starts)."""
+def _refine_one(problem: Any, config: Any, start: Any, name: str,
+                rho_max: float | None) -> tuple[Any, float]:
+    """One pick refined on ``problem`` (in an evaluation worker: its own copy of the
+    problem); returns the refinement and its wall seconds."""
+    from ..search.evaluator import Evaluator
+    from ..search.refine import refine
+
+    t0 = time.perf_counter()
+    r = refine(Evaluator(problem), start, config, label=name, rho_max=rho_max)
+    return r, time.perf_counter() - t0
+
+
+def _start_refine(study: Any, evaluator: Any, front: list,
+                  background: bool = False) -> Callable[[], tuple[dict, list, float]]:
+    """Refine the picks of the front (``refine.select``).  Returns ``finish()``, which gives
+    the refinements, the candidates for selection (refined results first, then their starts)
+    and the seconds the refinements took.  ``background`` (with evaluation workers): each
+    distinct pick is refined in a worker while this process goes on (the sparse refinement,
+    which does not depend on the front); the results are those of a refinement here."""
     from ..search.refine import refine
     from ..search.select import pick
 
@@ -33,29 +50,48 @@ def _refine(study: Any, evaluator: Any, front: list) -> tuple[dict, list]:
              ", ".join(f"{k} task={front[i].objectives['task']:.3g} "
                        f"matching={front[i].objectives['matching']:.3g}"
                        for k, i in picks.items()))
-    refined: dict[str, Any] = {}
-    if study.refine.enabled:
-        seen: dict[int, str] = {}
-        bar = Progress("refine", len(picks), unit="design")
-        for k, (name, i) in enumerate(picks.items()):
-            bar.step(k, name)
-            if i in seen:  # the same design under two names: refine it once
-                refined[name] = refined[seen[i]]
-                continue
-            seen[i] = name
-            t0 = time.perf_counter()
-            r = refine(evaluator, front[i], study.refine, progress=bar.note, label=name,
-                       rho_max=getattr(study.task, "rho_max", None))
-            refined[name] = r
-            log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
-                     "(%d iterations, %d evaluations, %.1fs)", name,
-                     r.start.objectives["task"], r.result.objectives["task"],
-                     r.start.objectives["matching"], r.result.objectives["matching"],
-                     r.iterations, r.evaluations, time.perf_counter() - t0)
-        bar.step(len(picks), "done")
-        bar.close()
-    candidates = [r.result for r in refined.values()] + [front[i] for i in picks.values()]
-    return refined, candidates or front[:1]
+    rho_max = getattr(study.task, "rho_max", None)
+    first: dict[int, str] = {}  # the same design under two names is refined once
+    for name, i in picks.items():
+        first.setdefault(i, name)
+    jobs: dict[str, Any] = {}
+    if study.refine.enabled and background and evaluator.processes:
+        for i, name in first.items():
+            jobs[name] = evaluator.submit(_refine_one, study.refine, front[i], name, rho_max)
+        log.info("refining %s in the background", ", ".join(jobs))
+
+    def finish() -> tuple[dict, list, float]:
+        refined: dict[str, Any] = {}
+        seconds = 0.0
+        if study.refine.enabled:
+            bar = None if jobs else Progress("refine", len(picks), unit="design")
+            for k, (name, i) in enumerate(picks.items()):
+                if first[i] != name:
+                    refined[name] = refined[first[i]]
+                    continue
+                if name in jobs:
+                    r, dt = jobs[name].get()
+                else:
+                    assert bar is not None
+                    bar.step(k, name)
+                    t0 = time.perf_counter()
+                    r = refine(evaluator, front[i], study.refine, progress=bar.note,
+                               label=name, rho_max=rho_max)
+                    dt = time.perf_counter() - t0
+                refined[name] = r
+                seconds += dt
+                log.info("refine %s: task %.4g -> %.4g, matching %.3g -> %.3g "
+                         "(%d iterations, %d evaluations, %.1fs)", name,
+                         r.start.objectives["task"], r.result.objectives["task"],
+                         r.start.objectives["matching"], r.result.objectives["matching"],
+                         r.iterations, r.evaluations, dt)
+            if bar is not None:
+                bar.step(len(picks), "done")
+                bar.close()
+        candidates = [r.result for r in refined.values()] + [front[i] for i in picks.values()]
+        return refined, candidates or front[:1], seconds
+
+    return finish
 
 
 def _thresholds(study: Any) -> Any:
