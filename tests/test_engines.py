@@ -440,6 +440,23 @@ def test_ssp_runs_from_its_ssd_alone(engine: str, engine_fmu: Path, tmp_path: Pa
     assert result.values["osc.omega0"][0] == 3.0  # k = 9 was bound before initialization
 
 
+@pytest.mark.parametrize("engine", list(ENGINES))
+def test_ssp_every_kth_point_is_the_full_run_subsampled(engine: str, engine_fmu: Path,
+                                                        tmp_path: Path) -> None:
+    """``every=k`` (long runs: Ecos steps k communication steps at once) records the full
+    run's samples at every k-th point, exactly; a k that does not divide the steps is one
+    line."""
+    ssp = make_ssp(tmp_path / "one.ssp", engine_fmu)
+    run = ENGINES[engine]().simulate_ssp
+    full = run(ssp, outputs=["osc.x", "osc.f"])
+    coarse = run(ssp, outputs=["osc.x", "osc.f"], every=10)
+    np.testing.assert_array_equal(coarse.time, full.time[::10])
+    for name in ("osc.x", "osc.f"):
+        np.testing.assert_array_equal(coarse.values[name], full.values[name][::10])
+    with pytest.raises(UserError, match="every=7: not a positive divisor of the 50 steps"):
+        run(ssp, outputs=["osc.x"], every=7)
+
+
 BAD_SSPS = {
     "doctype": ({"doctype": '\n<!DOCTYPE x [<!ENTITY big "big">]>'},
                 "has a document type declaration"),

@@ -77,13 +77,19 @@ def cosim_drift(ssp: str | Any, x0: ArrayLike, amplitude: ArrayLike, names: Sequ
     out = []
     for h in steps:
         t0 = time.perf_counter()
-        # one step past the end: the Ecos CSV stops at stopTime - h
-        stop = (round(n_periods * T / h) + 1) * h
-        r = engine(engine_name).simulate_ssp(ssp, outputs=[f"plant.{k}" for k in names],
-                                             stop_time=stop, step=h)
+        per = round(T / h)
+        if abs(per * h - T) <= 1e-9 * T:  # whole steps per period: the samples at kT only
+            r = engine(engine_name).simulate_ssp(ssp, outputs=[f"plant.{k}" for k in names],
+                                                 stop_time=n_periods * per * h, step=h,
+                                                 every=per)
+            idx = np.arange(len(r.time))
+        else:
+            stop = (round(n_periods * T / h) + 1) * h
+            r = engine(engine_name).simulate_ssp(ssp, outputs=[f"plant.{k}" for k in names],
+                                                 stop_time=stop, step=h)
+            idx = np.rint(T * np.arange(n_periods + 1) / h).astype(int)
+            idx = idx[idx < len(r.time)]
         X = np.column_stack([r.values[f"plant.{k}"] for k in names])
-        idx = np.rint(T * np.arange(n_periods + 1) / h).astype(int)
-        idx = idx[idx < len(r.time)]
         rec = drift_record(X[idx], x0, amplitude, names)
         out.append(rec | {"step": h, "engine": engine_name,
                           "seconds": time.perf_counter() - t0})

@@ -168,7 +168,8 @@ class Study(Section):
     # -- copies --------------------------------------------------------------------------------
     def quick(self) -> Study:
         """A copy for smoke runs (``--quick``): at most 8 individuals, 2 generations,
-        5 refinement iterations (also per sparse pass), written to ``<output.dir>-quick``
+        5 refinement iterations (also per sparse pass), the long co-simulation run at the
+        first step of ``output.long_run_steps`` only, written to ``<output.dir>-quick``
         (idempotent)."""
         out = self.output.dir
         s, r = self.search, self.refine
@@ -179,7 +180,8 @@ class Study(Section):
             "refine": r.model_copy(update={"max_iter": min(r.max_iter, QUICK_MAX_ITER),
                                            "sparse_iter": min(r.sparse_iter, QUICK_MAX_ITER)}),
             "output": self.output.model_copy(update={
-                "dir": out if out.name.endswith("-quick") else out.with_name(out.name + "-quick")}),
+                "dir": out if out.name.endswith("-quick") else out.with_name(out.name + "-quick"),
+                "long_run_steps": self.output.long_run_steps[:1]}),
         })
 
     def updated(self, changes: Mapping[str, Any], sources: Mapping[str, str] | None = None

@@ -488,4 +488,8 @@ class OutputConfig(Section):
         "strings from: " + ", ".join(FIGURE_FORMATS), at_least=1, options=FIGURE_FORMATS),
         Field(description="file formats of the figures (add \"svg\" for vector figures)")
     ] = ("png",)
+    long_run_steps: Annotated[tuple[Annotated[float, Num(0.0, 1.0, lo_open=True)], ...],
+                              distinct("communication steps"), Field(
+        description="communication steps (s) of the long runs of an orbit's exported SSP in "
+        "Ecos, one run each ([] for none; --quick keeps the first)")] = (1e-3, 1e-4)
 

@@ -300,9 +300,11 @@ class Engine(ABC):
 
     def simulate_ssp(self, ssp: str | Path, *, outputs: Sequence[str],
                      stop_time: float | None = None, step: float | None = None,
-                     parameter_set: str | None = None) -> CosimResult:
+                     parameter_set: str | None = None, every: int = 1) -> CosimResult:
         """An SSP package, run from its SSD alone (connections, parameter bindings); stop
-        time and step default to the SSD's DefaultExperiment and OSP base step."""
+        time and step default to the SSD's DefaultExperiment and OSP base step.  ``every``:
+        the outputs at every ``every``-th communication point only (``t_0``, ``t_every``,
+        ...; the number of steps must be a multiple of it), for long runs."""
         with open_ssp(ssp) as package:
             if package.start_time not in (None, 0.0):
                 raise UserError(f"{package.path.name}: DefaultExperiment startTime="
@@ -313,10 +315,18 @@ class Engine(ABC):
                 raise UserError(f"{package.path.name}: give stop_time and step (the SSD has no "
                                 "DefaultExperiment stopTime / OSP baseStepSize)")
             grid = Grid.of(stop, h)
+            if not (isinstance(every, int) and every >= 1 and grid.n_steps % every == 0):
+                raise UserError(f"every={every!r}: not a positive divisor of the "
+                                f"{grid.n_steps} steps")
             run = ssp_run(package, parameter_set, outputs)
-            data = self._run_ssp(run, grid)
-        return CosimResult(grid.time.copy(), {f"{i}.{v}": data[:, j].copy()
-                                              for j, (i, v) in enumerate(run.outputs)})
+            data = self._run_ssp_every(run, grid, every)
+        return CosimResult(grid.time[::every].copy(), {f"{i}.{v}": data[:, j].copy()
+                                                       for j, (i, v) in enumerate(run.outputs)})
+
+    def _run_ssp_every(self, run: SspRun, grid: Grid, every: int) -> np.ndarray:
+        """Samples at every ``every``-th point of the grid; an engine that can step several
+        communication steps at once overrides it."""
+        return self._run_ssp(run, grid)[::every]
 
     @abstractmethod
     def _run(self, run: FmuRun, grid: Grid) -> np.ndarray:

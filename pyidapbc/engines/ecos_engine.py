@@ -113,6 +113,10 @@ class EcosEngine(Engine):
         """Ecos makes the SSD's connections and applies the bindings of the ParameterSet named
         in ``init``: the requested one, else the one name all inline sets share (Ecos applies
         none without a name)."""
+        return self._run_ssp_every(run, grid, 1)
+
+    def _run_ssp_every(self, run: SspRun, grid: Grid, every: int) -> np.ndarray:
+        """Ecos makes the connections itself, so ``every`` steps are one ``step(every)``."""
         name = run.parameter_set
         names = run.package.parameter_set_names
         if name is None and len(names) > 1:
@@ -121,6 +125,7 @@ class EcosEngine(Engine):
         if name is None and names:
             name = names[0]
         idents = [f"{i}::{v}" for i, v in run.outputs]
+        coarse = Grid(grid.step * every, grid.n_steps // every, grid.time[::every])
         with _simulation(grid.step, ssp=run.package.path, parameter_set=name) as sim:
-            return sample(grid, len(idents), lambda: [sim.get_real(i) for i in idents],
-                          _stepper(sim, grid))
+            return sample(coarse, len(idents), lambda: [sim.get_real(i) for i in idents],
+                          lambda k: coarse.check_clock("ecos", k + 1, sim.step(every)))

@@ -28,6 +28,7 @@ from ..errors import Interrupted, UserError, cli_main
 
 if TYPE_CHECKING:
     from ..config import Study
+from .post import LONG_PERIODS, _figures_report_export, start_exports
 from .progress import (
     Progress,
     _setup_logging,
@@ -44,10 +45,6 @@ log = logging.getLogger("pyidapbc.study")
 
 #: Exit status when ``search.require_certificate`` is set and no design is certified.
 EXIT_NOT_CERTIFIED = 3
-#: periods of the long runs of a selected orbit (FMU loop and exported SSP) [issue 15]
-LONG_PERIODS = 50
-#: communication steps of the long co-simulation runs (a zero-order hold: first order in h)
-COSIM_STEPS = (1e-3, 1e-4)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -239,6 +236,12 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             best = sparse.best if sparse is not None else None
             selected, certificate = _choose(study, problem, candidates, front, best)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
+            # the controller FMU, SSP and closed forms (and an orbit's long co-simulation
+            # runs) in a worker while this process analyses the design and draws figures
+            t0 = time.perf_counter()
+            selected.closed_forms()  # once: the analysis, summary and exports share them
+            phases["closed_forms"] = {"seconds": time.perf_counter() - t0}
+            exports = start_exports(evaluator, selected, out / "export")
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
@@ -283,7 +286,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 folder.write_manifest(started)
             _enter("figures and export")
             _figures_report_export(out, selected, folder.out if folder is not None else out,
-                                   phases, study.output.figures)
+                                   phases, study.output.figures, exports,
+                                   study.output.long_run_steps)
             phases["total"] = {"seconds": time.perf_counter() - t_start}
             _write_phases(out, phases)
             if folder is not None:
@@ -312,66 +316,6 @@ def _write_phases(out: Path, phases: dict) -> None:
     """``timings.json``: wall seconds (and plant simulations where counted) per phase, for
     ``benchmarks/study_targets.py``."""
     (out / "timings.json").write_text(json.dumps(phases, indent=1) + "\n", encoding="utf-8")
-
-
-def _figures_report_export(out: Path, selected: Any, final: Path,
-                           phases: dict[str, dict[str, float]] | None = None,
-                           formats: Any = None) -> None:
-    """Figures, report.md and the exports of the selected design, from the design computed
-    once; the results are already written, so a problem here is a warning, never a lost
-    run.  Seconds per phase go into ``phases``."""
-    from ..plots import plot_results
-    from ..report import write_report
-    from ..results import load_results
-
-    phases = {} if phases is None else phases
-    t0 = time.perf_counter()
-    try:
-        results = load_results(out)
-        view = selected.shown()
-        plot_results(results, view, out / "figures", formats)
-        phases["figures"] = {"seconds": time.perf_counter() - t0}
-        t1 = time.perf_counter()
-        path = write_report(results, view)
-        phases["report"] = {"seconds": time.perf_counter() - t1}
-    except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
-        log.warning("figures/report not written: %s", exc)
-        return
-    log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
-             time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    try:
-        ssp = selected.to_ssp(out / "export")
-        selected.write_closed_forms(out / "export")
-    except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
-        log.warning("controller FMU/SSP not written: %s", exc)
-        return
-    finally:
-        phases["exports"] = {"seconds": time.perf_counter() - t0}
-    log.info("controller FMU and SSP in %s", final / ssp.parent.name)
-    fmu_loop = (results.summary.get("long_run") or {}).get("fmu_loop")
-    if fmu_loop is None:
-        return
-    t0 = time.perf_counter()
-    try:  # the exported SSP over the long horizon in Ecos, at two communication steps
-        from ..analysis import cosim_drift
-
-        problem = selected.problem
-        amp = [fmu_loop["amplitude"][k] for k in problem.state_names]
-        runs = cosim_drift(ssp, selected.x0, amp, problem.state_names,
-                           float(problem.task.horizon), LONG_PERIODS, COSIM_STEPS)
-        (out / "export" / "long_run.json").write_text(json.dumps(
-            {"fmu_loop": fmu_loop, "cosim": runs}, indent=1, allow_nan=False) + "\n",
-            encoding="utf-8")
-        for r in runs:
-            log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in %s at "
-                     "h = %g (%.1fs)", LONG_PERIODS, r["final"] or math.nan,
-                     r["relative"] or math.nan, r["engine"], r["step"], r["seconds"])
-        write_report(results, view)
-    except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
-        log.warning("long co-simulation run not done: %s", exc)
-    finally:
-        phases["long_cosim"] = {"seconds": time.perf_counter() - t0}
 
 
 def _resume_command(args: argparse.Namespace, out: Path, resume: bool = True) -> str:

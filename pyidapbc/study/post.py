@@ -1,0 +1,176 @@
+"""After the selection: the figures, the report and the exports of the selected design (the
+controller FMU and SSP, the closed forms, and for an orbit the long co-simulation runs of the
+exported SSP).  With evaluation workers the exports are made in them (the controller and SSP
+in one, the closed forms in another, then one long run per communication step) while this
+process analyses the design and draws the figures; without, here, in the same order."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("pyidapbc.study")
+
+#: periods of the long runs of a selected orbit (FMU loop and exported SSP) [issue 15]
+LONG_PERIODS = 50
+
+
+def _controller(problem: Any, portable: dict[str, Any], export: Path) -> tuple[str, float]:
+    """The controller FMU and the closed-loop SSP of the design ``portable``
+    (:meth:`Design.portable`) in ``export``; returns the SSP's path and the seconds."""
+    from ..design import Design
+
+    t0 = time.perf_counter()
+    ssp = Design.in_problem(problem, portable).to_ssp(export)
+    return str(ssp), time.perf_counter() - t0
+
+
+def _closed_form_files(problem: Any, portable: dict[str, Any], export: Path) -> float:
+    """The closed-form exports (C, Python, LaTeX) of the design in ``export``; seconds."""
+    from ..design import Design
+
+    t0 = time.perf_counter()
+    Design.in_problem(problem, portable).write_closed_forms(export)
+    return time.perf_counter() - t0
+
+
+def _cosim(problem: Any, ssp: str, x0: Any, amplitude: list[float], step: float
+           ) -> dict[str, Any]:
+    """The exported SSP over ``LONG_PERIODS`` periods in Ecos at the communication ``step``
+    (:func:`pyidapbc.analysis.cosim_drift`, the drift relative to ``amplitude``)."""
+    from ..analysis import cosim_drift
+
+    return cosim_drift(ssp, x0, amplitude, problem.state_names, float(problem.task.horizon),
+                       LONG_PERIODS, (step,))[0]
+
+
+class _Job:
+    """A piece of the exports: in a worker (``get()`` waits) or made here at ``get()``."""
+
+    def __init__(self, evaluator: Any, selected: Any, fn: Any, *args: Any) -> None:
+        self.background = evaluator is not None and evaluator.processes
+        self.handle = evaluator.submit(fn, *args) if self.background else None
+        self.selected, self.fn, self.args = selected, fn, args
+
+    def get(self) -> Any:
+        if not hasattr(self, "_result"):
+            self._result = self.handle.get() if self.handle is not None else \
+                self.fn(self.selected.problem, *self.args)
+        return self._result
+
+
+class Exports:
+    """The exports of the selected design under way (:func:`start_exports`)."""
+
+    def __init__(self, evaluator: Any, selected: Any, export: Path) -> None:
+        portable = selected.portable()
+        self.evaluator, self.selected, self.export = evaluator, selected, export
+        self.controller = _Job(evaluator, selected, _controller, portable, export)
+        self.forms = _Job(evaluator, selected, _closed_form_files, portable, export)
+        self.runs: list[_Job] = []
+        self.background = self.controller.background
+
+    def start_long_runs(self, amplitude: list[float], steps: Any) -> str:
+        """Wait for the SSP, then start one long run per communication step of ``steps``
+        (``output.long_run_steps``: a zero-order hold, first order in h); returns the SSP's
+        path."""
+        ssp, _ = self.controller.get()
+        self.runs = [_Job(self.evaluator, self.selected, _cosim, ssp, self.selected.x0,
+                          amplitude, float(h)) for h in steps]
+        return ssp
+
+
+def start_exports(evaluator: Any, selected: Any, export: Path) -> Exports:
+    """Start the exports of the selected design, in evaluation workers when there are some
+    (else they are made when asked for); the closed forms should be computed before, so that
+    the workers receive them."""
+    return Exports(evaluator, selected, export)
+
+
+def _figures_report_export(out: Path, selected: Any, final: Path,
+                           phases: dict[str, dict[str, float]] | None = None,
+                           formats: Any = None, exports: Exports | None = None,
+                           long_run_steps: Any = (1e-3, 1e-4)) -> None:
+    """Figures, report.md and the exports of the selected design, from the design computed
+    once; ``exports`` (:func:`start_exports`) may already be under way in workers; an orbit's
+    exported SSP runs in Ecos at each of ``long_run_steps``.  The
+    results are already written, so a problem here is a warning, never a lost run.  Seconds
+    per phase go into ``phases`` (the exports' own, measured where they ran)."""
+    from ..plots import plot_results
+    from ..report import write_report
+    from ..results import load_results
+
+    phases = {} if phases is None else phases
+    if exports is None:
+        exports = start_exports(None, selected, out / "export")
+    try:
+        results = load_results(out)
+    except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
+        log.warning("figures/report/exports not made: %s", exc)
+        return
+    fmu_loop = (results.summary.get("long_run") or {}).get("fmu_loop")
+    t0 = time.perf_counter()
+    ssp = None
+    if fmu_loop is not None:  # the SSP first: the long runs go on while the figures are drawn
+        try:
+            amp = [fmu_loop["amplitude"][k] for k in selected.problem.state_names]
+            ssp = exports.start_long_runs(amp, long_run_steps)
+        except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
+            log.warning("controller FMU/SSP not written: %s", exc)
+    waited = time.perf_counter() - t0
+    view = None
+    t0 = time.perf_counter()
+    try:
+        view = selected.shown()
+        plot_results(results, view, out / "figures", formats)
+        phases["figures"] = {"seconds": time.perf_counter() - t0}
+        t1 = time.perf_counter()
+        path = write_report(results, view)
+        phases["report"] = {"seconds": time.perf_counter() - t1}
+        log.info("figures in %s, report %s (%.1fs)", final / "figures", final / path.name,
+                 time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
+        log.warning("figures/report not written: %s", exc)
+    t0 = time.perf_counter()
+    if ssp is None and fmu_loop is None:
+        try:
+            ssp = exports.controller.get()[0]
+        except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
+            log.warning("controller FMU/SSP not written: %s", exc)
+    try:
+        seconds = exports.forms.get()
+        if ssp is not None:
+            seconds += exports.controller.get()[1]
+            log.info("controller FMU and SSP in %s", final / Path(ssp).parent.name)
+        phases["exports"] = {"seconds": seconds}
+    except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
+        log.warning("closed-form exports not written: %s", exc)
+    if ssp is None or fmu_loop is None:
+        if exports.background:
+            phases["exports_waited"] = {"seconds": waited + time.perf_counter() - t0}
+        return
+    try:
+        runs = [job.get() for job in exports.runs]
+    except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
+        log.warning("long co-simulation run not done: %s", exc)
+        return
+    finally:
+        if exports.background:
+            phases["exports_waited"] = {"seconds": waited + time.perf_counter() - t0}
+    phases["long_cosim"] = {"seconds": sum(r["seconds"] for r in runs)}
+    (out / "export" / "long_run.json").write_text(json.dumps(
+        {"fmu_loop": fmu_loop, "cosim": runs}, indent=1, allow_nan=False) + "\n",
+        encoding="utf-8")
+    for r in runs:
+        log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in %s at "
+                 "h = %g (%.1fs)", LONG_PERIODS, r["final"] or math.nan,
+                 r["relative"] or math.nan, r["engine"], r["step"], r["seconds"])
+    if view is not None:
+        try:
+            write_report(results, view)
+        except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
+            log.warning("report not rewritten with the long runs: %s", exc)
