@@ -381,6 +381,12 @@ BAD = [
     ("figure-format", _set("output.figures", ["png", "gif"]), "output.figures[1]",
      "pdf, png, svg"),
     ("figure-formats-empty", _set("output.figures", []), "output.figures", "at least 1"),
+    ("long-run-step-zero", _set("output.long_run_steps", [1e-3, 0.0]),
+     "output.long_run_steps[1]", "in (0, 1], got 0.0"),
+    ("long-run-step-text", _set("output.long_run_steps", ["fast"]), "output.long_run_steps[0]",
+     "expected a finite number"),
+    ("long-run-steps-twice", _set("output.long_run_steps", [1e-3, 1e-3]),
+     "output.long_run_steps[1]", "duplicate value 0.001"),
 ]
 
 

@@ -108,6 +108,16 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
         assert len(sel["floquet_multipliers"]) == 3 and isinstance(sel["stability"], str)
         assert {"x0", "T", "residual", "floquet_multipliers"} <= set(sel["corrected_orbit"])
         assert len(sel["metrics"]["period_drift"]) == 15 and "closure" in sel["metrics"]
+    # the exports, made in the workers while the figures were drawn here
+    for name in ("IDAPBCController.fmu", "closed_loop.ssp", "design.c", "design.py",
+                 "design.tex"):
+        assert (out / "export" / name).is_file(), name
+    timings = json.loads((out / "timings.json").read_text())
+    assert {"exports", "figures", "closed_forms"} <= set(timings)
+    if base == "orbit":  # --quick: the long Ecos run at the first of output.long_run_steps
+        runs = json.loads((out / "export" / "long_run.json").read_text())
+        assert [r["step"] for r in runs["cosim"]] == [1e-3]
+        assert runs["cosim"][0]["n_periods"] == 50 and runs["fmu_loop"]["n_periods"] == 50
 
 
 def test_serial_and_parallel_runs_are_identical(tmp_path):
@@ -120,6 +130,27 @@ def test_serial_and_parallel_runs_are_identical(tmp_path):
     sa = json.loads((a / "summary.json").read_text())["selected"]
     sb = json.loads((b / "summary.json").read_text())["selected"]
     assert sa["objectives"] == sb["objectives"] and sa["H_d"] == sb["H_d"]
+
+
+def test_background_refinement_and_exports_give_the_serial_results(tmp_path):
+    """With workers, the picks are refined in a worker while the sparse refinement runs here,
+    and the exports are made in workers while the figures are drawn: the same designs and the
+    same exported files as a serial run."""
+    study = small_study(tmp_path, base="orbit", generations=2, refine=True)
+    a, b = tmp_path / "serial", tmp_path / "parallel"
+    pa = cli(str(study), "--quick", "--out", str(a), "--workers", "1")
+    pb = cli(str(study), "--quick", "--out", str(b), "--workers", "2")
+    assert pa.returncode == 0 and pb.returncode == 0, pa.stderr + pb.stderr
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert sa["refined"] == sb["refined"] and sa["designs"] == sb["designs"]
+    assert sa["selected"]["objectives"] == sb["selected"]["objectives"]
+    assert "refining best_task in the background" in (b / "run.log").read_text()
+    for name in ("design.c", "design.py", "controller.json"):
+        assert (a / "export" / name).read_bytes() == (b / "export" / name).read_bytes(), name
+    ra, rb = (json.loads((d / "export" / "long_run.json").read_text()) for d in (a, b))
+    for x, y in zip(ra["cosim"], rb["cosim"], strict=True):
+        assert {k: v for k, v in x.items() if k != "seconds"} == \
+            {k: v for k, v in y.items() if k != "seconds"}
 
 
 def _generation(out: Path) -> int:
