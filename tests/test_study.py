@@ -133,9 +133,9 @@ def test_serial_and_parallel_runs_are_identical(tmp_path):
 
 
 def test_background_refinement_and_exports_give_the_serial_results(tmp_path):
-    """With workers, the picks are refined in a worker while the sparse refinement runs here,
-    and the exports are made in workers while the figures are drawn: the same designs and the
-    same exported files as a serial run."""
+    """With workers, the sparse refinement runs in a worker during the search, the picks are
+    refined in another, and the exports are made in workers while the figures are drawn: the
+    same designs and the same exported files as a serial run."""
     study = small_study(tmp_path, base="orbit", generations=2, refine=True)
     a, b = tmp_path / "serial", tmp_path / "parallel"
     pa = cli(str(study), "--quick", "--out", str(a), "--workers", "1")
@@ -144,7 +144,9 @@ def test_background_refinement_and_exports_give_the_serial_results(tmp_path):
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
     assert sa["refined"] == sb["refined"] and sa["designs"] == sb["designs"]
     assert sa["selected"]["objectives"] == sb["selected"]["objectives"]
-    assert "refining best_task in the background" in (b / "run.log").read_text()
+    log = (b / "run.log").read_text()
+    assert "refining best_task in the background" in log
+    assert "sparse refinement started in the background" in log
     for name in ("design.c", "design.py", "controller.json"):
         assert (a / "export" / name).read_bytes() == (b / "export" / name).read_bytes(), name
     ra, rb = (json.loads((d / "export" / "long_run.json").read_text()) for d in (a, b))

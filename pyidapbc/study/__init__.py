@@ -37,8 +37,8 @@ from .selection import (
     _choose,
     _designs,
     _first_name,
-    _sparsify,
     _start_refine,
+    _start_sparse,
 )
 
 log = logging.getLogger("pyidapbc.study")
@@ -198,6 +198,10 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 history.append(row)
                 results.write_history(out, history)
 
+            do_sparse = study.search.max_terms is not None and study.refine.enabled
+            # the sparse refinement starts from the seed, not from the front: with workers it
+            # runs in one of them during the search
+            finish_sparse = _start_sparse(study, evaluator, problem) if do_sparse else None
             _enter("search")
             result = search(problem, study.search.algorithm,
                             ("n_gen", study.search.generations),
@@ -214,16 +218,13 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             results.write_pareto(out, problem, front)
             results.write_history(out, result.history)
             _enter("refinement")
-            do_sparse = study.search.max_terms is not None and study.refine.enabled
-            # the sparse refinement starts from the seed, not from the front: with workers,
-            # the picks are refined in them meanwhile
+            # with workers, the picks are refined in one while the sparse refinement ends
             finish = _start_refine(study, evaluator, front, background=do_sparse)
             sparse = None
-            if do_sparse:
+            if finish_sparse is not None:
                 _enter("sparse refinement")
-                t0 = time.perf_counter()
-                sparse = _sparsify(study, evaluator, problem)
-                phases["sparse"] = {"seconds": time.perf_counter() - t0,
+                sparse, seconds = finish_sparse()
+                phases["sparse"] = {"seconds": seconds,
                                     "evaluations": sparse.evaluations if sparse else 0}
             refined, candidates, refine_seconds = finish()
             phases["refinement"] = {

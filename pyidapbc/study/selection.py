@@ -102,30 +102,57 @@ def _thresholds(study: Any) -> Any:
                       study.refine.max_task)
 
 
-def _sparsify(study: Any, evaluator: Any, problem: Any) -> Any:
-    """The sparse refinement (``search.max_terms``) from the seed design of the dictionary
-    (``search.seed_hamiltonian``); None without a seed."""
+def _sparse_run(problem: Any, refine: Any, thresholds: Any, seed: int, max_iter: int,
+                progress: Any = None) -> tuple[Any, float]:
+    """The sparse refinement on ``problem`` (in an evaluation worker: its own copy) from the
+    seed design; returns it (None without a seed) and its wall seconds."""
     import numpy as np
 
+    from ..search.evaluator import Evaluator
     from ..search.sparse import sparsify
 
-    seeds = problem.seed_vectors(2, np.random.default_rng(study.search.seed))
+    t0 = time.perf_counter()
+    seeds = problem.seed_vectors(2, np.random.default_rng(seed))
     if problem.seed_design() is None:
-        log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
-        return None
+        return None, time.perf_counter() - t0
+    start = problem.evaluate(seeds[0], stability=thresholds.rho_max is not None)
+    r = sparsify(Evaluator(problem), start, refine, thresholds, progress=progress,
+                 label="sparse", max_iter=max_iter)
+    return r, time.perf_counter() - t0
+
+
+def _start_sparse(study: Any, evaluator: Any, problem: Any) -> Callable[[], tuple[Any, float]]:
+    """Start the sparse refinement (``search.max_terms``) from the seed design of the
+    dictionary (``search.seed_hamiltonian``): it does not depend on the search, so with
+    evaluation workers it runs in one of them while the search goes on (the search then has
+    one worker fewer until it ends); returns ``finish()``, which gives the result (None
+    without a seed) and its seconds and logs the path."""
     th = _thresholds(study)
-    start = problem.evaluate(seeds[0], stability=th.rho_max is not None)
-    bar = Progress("sparse", 1, unit="design")
-    r = sparsify(evaluator, start, study.refine, th, progress=bar.note, label="sparse",
-                 max_iter=min(study.refine.sparse_iter, study.refine.max_iter))
-    bar.step(1, "done")
-    bar.close()
-    for e in r.path:
-        log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
-                 e.objectives["complexity"], e.objectives["task"], e.objectives["matching"],
-                 e.metrics.get("rho", float("nan")), e.metrics.get("closure", float("nan")),
-                 " (good)" if th.meets(e) else "")
-    return r
+    args = (study.refine, th, study.search.seed,
+            min(study.refine.sparse_iter, study.refine.max_iter))
+    job = evaluator.submit(_sparse_run, *args) if evaluator.processes else None
+    if job is not None:
+        log.info("sparse refinement started in the background")
+
+    def finish() -> tuple[Any, float]:
+        if job is not None:
+            r, seconds = job.get()
+        else:
+            bar = Progress("sparse", 1, unit="design")
+            r, seconds = _sparse_run(problem, *args, progress=bar.note)
+            bar.step(1, "done")
+            bar.close()
+        if r is None:
+            log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
+            return None, seconds
+        for e in r.path:
+            log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
+                     e.objectives["complexity"], e.objectives["task"],
+                     e.objectives["matching"], e.metrics.get("rho", float("nan")),
+                     e.metrics.get("closure", float("nan")), " (good)" if th.meets(e) else "")
+        return r, seconds
+
+    return finish
 
 
 def _design_row(e: Any) -> dict[str, Any]:
