@@ -98,6 +98,7 @@ class Evaluator:
         self._pool: ProcessPoolExecutor | None = None
         self._client: Client | None = None
         self._scratch: contextlib.ExitStack | None = None
+        self._futures: list[Future] = []  # of submit(): close() waits for none of them
         self.local = problem  # serial path, seeds and refinement
 
     def __enter__(self) -> Evaluator:
@@ -145,10 +146,14 @@ class Evaluator:
 
     def close(self, abort: bool = False) -> None:
         """Stop the workers (the problem itself belongs to the caller); ``abort`` (an
-        interruption or error) kills them instead of letting them finish their tasks."""
+        interruption or error) kills them instead of letting them finish their tasks.  A
+        worker keeps nothing of its own (results come back to the caller, its files are the
+        caller's scratch folder and the FMU cache), so once no task is left the idle workers
+        are killed too, instead of waiting for each interpreter to tear down its modules."""
         if self._pool is not None:
             pool, self._pool = self._pool, None
-            if abort:
+            idle = not any(not f.done() for f in self._futures)
+            if abort or idle:
                 for proc in list((getattr(pool, "_processes", None) or {}).values()):
                     if proc.is_alive():
                         proc.kill()
@@ -171,7 +176,9 @@ class Evaluator:
         ``get()`` waits for the result (and raises what ``fn`` raised).  Without worker
         processes ``fn`` runs here, at ``get()``."""
         if self._pool is not None:
-            return _Running(self._pool.submit(_call, fn, args))
+            future = self._pool.submit(_call, fn, args)
+            self._futures = [f for f in self._futures if not f.done()] + [future]
+            return _Running(future)
         return _Later(fn, self.local, args)
 
     def worker_cpu(self) -> float:
