@@ -132,6 +132,24 @@ def test_serial_and_parallel_runs_are_identical(tmp_path):
     assert sa["objectives"] == sb["objectives"] and sa["H_d"] == sb["H_d"]
 
 
+def test_every_blas_of_the_process_runs_one_thread():
+    """numpy and scipy each bring their own OpenBLAS: a problem limits both to one thread
+    (as the workers are), or a serial run in this process sums in another order than a
+    worker and the sparse refinement's path differs in the 7th digit (found by CI, where
+    OPENBLAS_NUM_THREADS is not set)."""
+    code = ("from threadpoolctl import threadpool_info\n"
+            "from pyidapbc.config import load_study\n"
+            "from pyidapbc.builder import build_problem\n"
+            f"p = build_problem(load_study({str(STUDIES / 'orbit.toml')!r}))\n"
+            "import scipy.optimize, scipy.sparse.linalg\n"
+            "print(sorted({i['num_threads'] for i in threadpool_info()}))\n")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[1]"
+
+
 def test_background_refinement_and_exports_give_the_serial_results(tmp_path):
     """With workers, the sparse refinement runs in a worker during the search, the picks are
     refined in another, and the exports are made in workers while the figures are drawn: the

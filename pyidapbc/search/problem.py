@@ -63,10 +63,12 @@ class DesignProblem:
                  sample: MatchingSample | None = None) -> None:
         """``sample``: the region sample of this problem if already built (a worker receives
         its parent's: the same numbers without re-sampling the region or calling the FMU)."""
+        import scipy.linalg  # noqa: F401 - scipy's own BLAS, loaded now so that the limit holds
         from threadpoolctl import threadpool_limits
 
         # one BLAS thread: the same summation order in every process, so that serial,
-        # parallel and distributed runs give identical numbers (processes fill the cores)
+        # parallel and distributed runs give identical numbers (processes fill the cores);
+        # numpy and scipy each bring their own OpenBLAS, both loaded by now
         self._blas = threadpool_limits(limits=1)
         self.plant, self.library, self.structure, self.task = plant, library, structure, task
         self.options = opt = options or ProblemOptions()
