@@ -49,7 +49,7 @@ from scipy.optimize import minimize
 from ..matching import _damping_rows, _hessian
 from .chart import _Chart
 from .evaluator import Evaluator
-from .genome import floquet_radius
+from .floquet import floquet_radius, rho_gradient
 from .problem import PENALTY, DesignProblem, Evaluation
 
 log = logging.getLogger("pyidapbc.refine")
@@ -70,12 +70,6 @@ RHO_INACTIVE = 0.05
 #: the stability constraint is imposed in passes over at most this many active coefficients
 #: (its gradient costs one monodromy run per chart coordinate)
 RHO_MAX_ACTIVE = 40
-#: the sparse refinement tightens the closure constraint by this factor per pass ...
-CLOSURE_STEP = 0.1
-#: ... in at most this many passes per round
-CLOSURE_PASSES = 6
-#: removals the sparse refinement tries (each refined) before it stops at a good design
-BACKTRACK = 3
 
 FloatArray = np.ndarray
 Progress = Callable[[dict], None]
@@ -240,50 +234,24 @@ class _Pass:
 
     def _rho_gradient(self, xa: FloatArray, learned: FloatArray) -> FloatArray | None:
         """``d rho / d(active coefficients, learned x0)`` of the design at ``(xa, learned)``
-        (whose task run recorded its monodromy ``M``), by the eigenvalue derivative
-        [first-order perturbation of a simple eigenvalue]: with ``M v = mu v`` and ``u`` the
-        row of ``V^-1`` (``u v = 1``), ``d mu / dp = u (dM/dp) v`` and ``d|mu| = Re(conj(mu)
-        d mu) / |mu|``.  ``(dM/dp) v = d/dx0 (dx(T)/dp) v`` is the central difference of the
-        parameter sensitivities from ``x0 +- h v`` (real and imaginary parts of ``v``): two
-        or four runs, whatever the number of coefficients.  None when a run fails."""
+        (whose task run recorded its monodromy): :func:`floquet.rho_gradient` with the
+        parameter sensitivities of this pass.  None when a run fails."""
         key = xa.tobytes() + learned.tobytes()
         if key not in self._mono:
             return None
         M, flow, _ = self._mono[key]
-        mu, V = np.linalg.eig(M)
-        cos = np.abs(V.conj().T @ flow) / (np.linalg.norm(V, axis=0) * np.linalg.norm(flow))
-        rest = [i for i in range(mu.size) if i != int(np.argmax(cos))]
-        if not rest:
-            return None
-        d = max(rest, key=lambda i: abs(mu[i]))
-        v = V[:, d] / np.linalg.norm(V[:, d])
-        try:
-            u = np.linalg.inv(V)[d] * (np.linalg.norm(V[:, d]))  # u v = 1 for the unit v
-        except np.linalg.LinAlgError:
-            return None
         p = self.problem
         theta = self.theta.copy()
         theta[self.act] = xa
         p.target.theta = theta
         p.target.masks = self.masks
-        x0 = p.x0(learned)
-        h = RHO_X0_STEP
-        dMv = np.zeros((M.shape[0], len(self.params)), dtype=complex)
-        for part, unit in ((v.real, 1.0), (v.imag, 1j)):
-            if not np.any(part):
-                continue
-            S = []
-            for sign in (1.0, -1.0):
-                res = p.loop.simulate(x0 + sign * h * part, p.task.horizon, n_output=2,
-                                      sensitivities=self.params)
-                self.simulations += 1
-                if not res.ok or res.S is None:
-                    return None
-                S.append(res.S[-1])
-            dMv += unit * (S[0] - S[1]) / (2.0 * h)
-        dmu = u @ dMv
-        m = mu[d]
-        return np.real(np.conj(m) * dmu) / max(abs(m), 1e-300)
+
+        def sensitivities(x0: FloatArray) -> FloatArray | None:
+            res = p.loop.simulate(x0, p.task.horizon, n_output=2, sensitivities=self.params)
+            self.simulations += 1
+            return res.S[-1] if res.ok and res.S is not None else None
+
+        return rho_gradient(M, flow, p.x0(learned), sensitivities, RHO_X0_STEP)
 
     def _stable(self, xa: FloatArray, learned: FloatArray) -> bool:
         return self.rho_max is None or self._rho(xa, learned) <= self.rho_max

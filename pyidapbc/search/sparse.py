@@ -13,17 +13,16 @@ import numpy as np
 from ..matching import _Assembly
 from .evaluator import Evaluator
 from .problem import DesignProblem, Evaluation
-from .refine import (
-    BACKTRACK,
-    CLOSURE_PASSES,
-    CLOSURE_STEP,
-    FloatArray,
-    Progress,
-    _pass,
-)
+from .refine import FloatArray, Progress, _pass
 
 log = logging.getLogger("pyidapbc.refine")
 
+#: the sparse refinement tightens the closure constraint by this factor per pass ...
+CLOSURE_STEP = 0.1
+#: ... in at most this many passes per round
+CLOSURE_PASSES = 6
+#: removals the sparse refinement tries (each refined) before it stops at a good design
+BACKTRACK = 3
 
 
 @dataclass(frozen=True)
