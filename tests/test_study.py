@@ -114,6 +114,12 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
         assert (out / "export" / name).is_file(), name
     timings = json.loads((out / "timings.json").read_text())
     assert {"exports", "figures", "closed_forms"} <= set(timings)
+    if base == "orbit":  # 5 iterations per sparse pass find no good design: said loudly
+        assert s["designs"]["sparsest_good"] is None
+        assert "NO GOOD DESIGN: no design meets the thresholds (eps_matching <= 1e-08" in \
+            proc.stderr
+        assert "warning: no design meets the thresholds" in (out / "run.log").read_text()
+        assert "**No design meets these thresholds" in (out / "report.md").read_text()
     if base == "orbit":  # --quick: the long Ecos run at the first of output.long_run_steps
         runs = json.loads((out / "export" / "long_run.json").read_text())
         assert [r["step"] for r in runs["cosim"]] == [1e-3]

@@ -280,6 +280,9 @@ def _designs(results: Results) -> list[str]:
     if d.get("best_task"):
         rows.append(row("best task (refined)", d["best_task"]))
     lines += _table(rows, header)
+    if "sparsest_good" in d and not d.get("sparsest_good"):
+        lines += ["**No design meets these thresholds: the selected design is the best-ranked "
+                  "candidate and does NOT meet them.**", ""]
     path = d.get("sparse_path") or []
     if path:
         lines += ["Sparse refinement (prune, match again, refine), round by round:", ""]

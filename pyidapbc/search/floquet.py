@@ -44,8 +44,9 @@ def rho_gradient(M: FloatArray, flow: FloatArray, x0: FloatArray,
         S_plus, S_minus = sensitivities(x0 + h * part), sensitivities(x0 - h * part)
         if S_plus is None or S_minus is None:
             return None
-        term = unit * (S_plus - S_minus) / (2.0 * h)
-        dMv = term if dMv is None else dMv + term
+        if dMv is None:
+            dMv = np.zeros(S_plus.shape, dtype=complex)
+        dMv += unit * (S_plus - S_minus) / (2.0 * h)
     if dMv is None:
         return None
     m = mu[d]

@@ -254,6 +254,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                                 "improved": r.improved} for k, r in refined.items()},
             }
             extra["designs"] = _designs(study, problem, refined, candidates, sparse)
+            if do_sparse and extra["designs"].get("sparsest_good") is None:
+                log.warning("warning: %s", _no_good_design(extra["designs"]))
             if certificate is not None:
                 extra["certificate"] = certificate.to_dict()
                 log.info("certificate: %s%s", certificate.label,
@@ -297,6 +299,16 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     finally:
         problem.close()
     return summary
+
+
+def _no_good_design(designs: dict[str, Any]) -> str:
+    """One line: no design meets the study's thresholds (``summary.json`` ``designs``), so the
+    selected one is only the best-ranked candidate; with what the sparse path came closest
+    to."""
+    th = designs.get("thresholds") or {}
+    wanted = ", ".join(f"{k} <= {v:g}" for k, v in th.items() if v is not None)
+    return (f"no design meets the thresholds ({wanted}); the selected design is the "
+            "best-ranked candidate and does NOT meet them (report.md, 'Sparsest good design')")
 
 
 def _warn_wall_clock_stops(study: Any, history: list[dict]) -> int:
@@ -411,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
     log.info("selected: task=%.4g mean_eta_sq=%.3g n_terms=%d%s; results in %s",
              sel["objectives"]["task"], sel["metrics"].get("mean_eta_sq") or float("nan"),
              sel["n_terms"], f" -- {label}" if label else "", out)
+    designs = summary.get("designs") or {}
+    if "sparse_path" in designs and designs.get("sparsest_good") is None:
+        print(f"NO GOOD DESIGN: {_no_good_design(designs)}", file=sys.stderr)
     if cert is not None and not cert["certified"]:
         print(f"NOT CERTIFIED: {'; '.join(cert['failures'])}", file=sys.stderr)
         if study.search.require_certificate:
