@@ -71,7 +71,9 @@ class _Later:
         self.fn, self.problem, self.args = fn, problem, args
 
     def get(self) -> Any:
-        return self.fn(self.problem, *self.args)
+        if not hasattr(self, "_result"):  # computed once, like a future's result
+            self._result = self.fn(self.problem, *self.args)
+        return self._result
 
 
 class _Running:

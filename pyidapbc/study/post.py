@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..search.evaluator import _Later
+
 log = logging.getLogger("pyidapbc.study")
 
 #: periods of the long runs of a selected orbit (FMU loop and exported SSP) [issue 15]
@@ -48,19 +50,12 @@ def _cosim(problem: Any, ssp: str, x0: Any, amplitude: list[float], step: float
                        LONG_PERIODS, (step,))[0]
 
 
-class _Job:
-    """A piece of the exports: in a worker (``get()`` waits) or made here at ``get()``."""
-
-    def __init__(self, evaluator: Any, selected: Any, fn: Any, *args: Any) -> None:
-        self.background = evaluator is not None and evaluator.processes
-        self.handle = evaluator.submit(fn, *args) if self.background else None
-        self.selected, self.fn, self.args = selected, fn, args
-
-    def get(self) -> Any:
-        if not hasattr(self, "_result"):
-            self._result = self.handle.get() if self.handle is not None else \
-                self.fn(self.selected.problem, *self.args)
-        return self._result
+def _job(evaluator: Any, selected: Any, fn: Any, *args: Any) -> Any:
+    """A piece of the exports: :meth:`Evaluator.submit` (in a worker, or made here at
+    ``get()``); without an evaluator, made here at ``get()`` as well."""
+    if evaluator is not None:
+        return evaluator.submit(fn, *args)
+    return _Later(fn, selected.problem, args)
 
 
 class Exports:
@@ -69,17 +64,17 @@ class Exports:
     def __init__(self, evaluator: Any, selected: Any, export: Path) -> None:
         portable = selected.portable()
         self.evaluator, self.selected, self.export = evaluator, selected, export
-        self.controller = _Job(evaluator, selected, _controller, portable, export)
-        self.forms = _Job(evaluator, selected, _closed_form_files, portable, export)
-        self.runs: list[_Job] = []
-        self.background = self.controller.background
+        self.controller = _job(evaluator, selected, _controller, portable, export)
+        self.forms = _job(evaluator, selected, _closed_form_files, portable, export)
+        self.runs: list[Any] = []
+        self.background = evaluator is not None and evaluator.processes
 
     def start_long_runs(self, amplitude: list[float], steps: Any) -> str:
         """Wait for the SSP, then start one long run per communication step of ``steps``
         (``output.long_run_steps``: a zero-order hold, first order in h); returns the SSP's
         path."""
         ssp, _ = self.controller.get()
-        self.runs = [_Job(self.evaluator, self.selected, _cosim, ssp, self.selected.x0,
+        self.runs = [_job(self.evaluator, self.selected, _cosim, ssp, self.selected.x0,
                           amplitude, float(h)) for h in steps]
         return ssp
 
