@@ -5,6 +5,7 @@ Every variable is checked when it is used, and a bad value is a one-line UserErr
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -13,6 +14,18 @@ from typing import TypeVar
 from .errors import UserError
 
 N = TypeVar("N", int, float)
+
+
+#: garbage-collector thresholds of a study and its workers: sympy and the search allocate many
+#: short-lived objects, and Python's default (700, 10, 10) made about 900 collections (0.6 s)
+#: in a ``--quick`` orbit study; (10 000, 10, 10) makes about 60 (0.25 s)
+GC_THRESHOLDS = (10_000, 10, 10)
+
+
+def tune_gc() -> None:
+    """Collect garbage less often (:data:`GC_THRESHOLDS`): for a study process and its
+    workers."""
+    gc.set_threshold(*GC_THRESHOLDS)
 
 
 def cache_dir() -> Path:

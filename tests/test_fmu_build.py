@@ -81,7 +81,8 @@ def test_model_description_contents(microactuator_fmu):
     assert "binaries/linux64/Microactuator.so" in names
 
 
-def test_build_is_warning_free_and_exports_only_fmi2(tmp_path):
+def test_build_is_warning_free_and_exports_only_fmi2(tmp_path, monkeypatch):
+    monkeypatch.setenv("PYIDAPBC_CACHE", str(tmp_path / "cache"))  # the runtime compiled too
     result = build(MICROACTUATOR_MO, tmp_path)
     assert "-Wall" in CFLAGS and "-Wextra" in CFLAGS
     assert result.compiler_output == ""
@@ -91,6 +92,43 @@ def test_build_is_warning_free_and_exports_only_fmi2(tmp_path):
     for fn in FMI2_FUNCTIONS:
         assert hasattr(lib, f"fmi2{fn}"), fn
     assert not hasattr(lib, "model_rhs")  # model functions stay internal
+
+
+def test_runtime_objects_are_compiled_once_per_content(tmp_path, monkeypatch):
+    """The generic runtime's units come from the cache folder after the first build; a
+    changed header (or compiler) is another key, and the FMU built from cached objects is
+    the same as one compiled whole."""
+    import pyidapbc.fmu.build as fmu_build
+
+    monkeypatch.setenv("PYIDAPBC_CACHE", str(tmp_path / "cache"))
+    calls: list[list[str]] = []
+    real = fmu_build.run_compiler
+
+    def counting(args: list[str], what: str) -> str:
+        calls.append(args)
+        return real(args, what)
+
+    monkeypatch.setattr(fmu_build, "run_compiler", counting)
+    first = build(MICROACTUATOR_MO, tmp_path / "a").fmu
+    assert len(calls) == 3  # fmi2_runtime.c, solve.c, then model.c and the link
+    objects = sorted(p.name for p in (tmp_path / "cache" / "objects").glob("*.o"))
+    assert [o.split("-")[0] for o in objects] == ["fmi2_runtime", "solve"]
+    calls.clear()
+    second = build(MICROACTUATOR_MO, tmp_path / "b").fmu
+    assert len(calls) == 1 and not any(a.endswith("solve.c") for a in calls[0])
+    with zipfile.ZipFile(first) as za, zipfile.ZipFile(second) as zb:
+        assert za.read("modelDescription.xml") == zb.read("modelDescription.xml")
+    src = tmp_path / "src"
+    with zipfile.ZipFile(first) as zf:
+        zf.extractall(src)
+    (src / "sources" / "solve.h").write_text((src / "sources" / "solve.h").read_text()
+                                             + "\n/* changed */\n")
+    calls.clear()
+    fmu_build.compile_binary(src / "sources", tmp_path / "c.so")
+    assert len(calls) == 3  # a new header: both runtime units again
+    lib = ctypes.CDLL(str(tmp_path / "c.so"))
+    lib.fmi2GetVersion.restype = ctypes.c_char_p
+    assert lib.fmi2GetVersion() == b"2.0"
 
 
 def test_sources_rebuild_on_another_platform(microactuator_fmu, tmp_path):

@@ -6,15 +6,18 @@ succeeded, so a failed build never leaves a half-written FMU behind.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..env import cache_dir
 from ..native import compiler, run_compiler
 from ..scratch import partial_prefix, scratch_dir, sweep_partials
 from .codegen import SOURCE_FILES, GeneratedFMU, generate
+from .codegen_layout import RUNTIME_FILES
 from .frontend import SymbolicModel, load_model
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
@@ -31,10 +34,43 @@ class BuildResult:
 
 
 def compile_binary(sources_dir: Path, output: Path) -> str:
-    """Compile ``sources/`` into a shared library exporting the fmi2 functions."""
-    return run_compiler([*CFLAGS, "-I", str(sources_dir),
-                         *(str(sources_dir / f) for f in SOURCE_FILES), "-o", str(output), "-lm"],
-                        "the FMU sources")
+    """Compile ``sources/`` into a shared library exporting the fmi2 functions.  The generic
+    runtime's compilation units (:data:`RUNTIME_FILES`, the same in every FMU) are compiled
+    once per content, compiler and flags into objects in the cache folder; only the
+    model's own code is compiled each time (this halves the compiler's time per FMU)."""
+    units, said = [], []
+    for f in SOURCE_FILES:
+        if f in RUNTIME_FILES:
+            obj, warnings = _runtime_object(sources_dir, f)
+            units.append(str(obj))
+            said.append(warnings)
+        else:
+            units.append(str(sources_dir / f))
+    said.append(run_compiler([*CFLAGS, "-I", str(sources_dir), *units, "-o", str(output),
+                              "-lm"], "the FMU sources"))
+    return "".join(said)
+
+
+def _runtime_object(sources_dir: Path, name: str) -> tuple[Path, str]:
+    """The object of the runtime unit ``sources_dir/name`` from the cache folder, compiled
+    on a miss (the key covers the compiler, the flags, the unit and every header beside
+    it), and what the compiler said then (nothing on a hit)."""
+    flags = [f for f in CFLAGS if f != "-shared"] + ["-c"]
+    digest = hashlib.sha256()
+    for part in (*compiler(), *flags):
+        digest.update(part.encode() + b"\0")
+    for path in [sources_dir / name, *sorted(sources_dir.glob("*.h"))]:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    target = cache_dir() / "objects" / f"{Path(name).stem}-{digest.hexdigest()[:16]}.o"
+    said = ""
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with scratch_dir("objects", target.parent) as tmp:
+            obj = Path(tmp) / target.name
+            said = run_compiler([*flags, "-I", str(sources_dir), str(sources_dir / name),
+                                 "-o", str(obj)], f"the FMU runtime {name}")
+            os.replace(obj, target)  # atomic: parallel builds may race here
+    return target, said
 
 
 def _write_zip(files: dict[str, bytes], target: Path) -> None:

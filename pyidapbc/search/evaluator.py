@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..env import tune_gc
 from ..errors import UserError
 from ..scratch import scratch_dir
 from .problem import DesignProblem, Evaluation
@@ -44,6 +45,7 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 def _init_worker(path: str) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    tune_gc()
     # the problem comes through a private file, not the start-up pipe: a start-up message
     # larger than the pipe holds would keep the parent waiting until this process has
     # imported everything, one worker after the other

@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..env import tune_gc
 from ..errors import Interrupted, UserError, cli_main
 
 if TYPE_CHECKING:
@@ -376,6 +377,7 @@ def study_from_args(args: argparse.Namespace) -> Study:
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    tune_gc()
     if args.out is not None and not args.out.strip():
         raise UserError("--out: an empty folder name (leave --out out to use output.dir)")
     study = study_from_args(args)

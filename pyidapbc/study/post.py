@@ -2,7 +2,8 @@
 controller FMU and SSP, the closed forms, and for an orbit the long co-simulation runs of the
 exported SSP).  With evaluation workers the exports are made in them (the controller and SSP
 in one, the closed forms in another, then one long run per communication step) while this
-process analyses the design and draws the figures; without, here, in the same order."""
+process analyses the design and draws the figures (those of the search in a worker too);
+without, here, in the same order."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import json
 import logging
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +52,20 @@ def _cosim(problem: Any, ssp: str, x0: Any, amplitude: list[float], step: float
                        LONG_PERIODS, (step,))[0]
 
 
+def _search_figures(problem: Any, out: str, formats: Any) -> float:
+    """The figures of the search (objectives per generation, the Pareto front and the
+    pairwise panels) of the results folder ``out``; seconds.  They need only the folder's
+    files, so a worker draws them while this process draws the selected design's."""
+    from ..plots import plot_history, plot_pareto
+    from ..results import load_results
+
+    t0 = time.perf_counter()
+    results = load_results(Path(out))
+    plot_history(results, Path(out) / "figures", formats)
+    plot_pareto(results, Path(out) / "figures", formats)
+    return time.perf_counter() - t0
+
+
 def _job(evaluator: Any, selected: Any, fn: Any, *args: Any) -> Any:
     """A piece of the exports: :meth:`Evaluator.submit` (in a worker, or made here at
     ``get()``); without an evaluator, made here at ``get()`` as well."""
@@ -66,17 +82,29 @@ class Exports:
         self.evaluator, self.selected, self.export = evaluator, selected, export
         self.controller = _job(evaluator, selected, _controller, portable, export)
         self.forms = _job(evaluator, selected, _closed_form_files, portable, export)
-        self.runs: list[Any] = []
         self.background = evaluator is not None and evaluator.processes
+        self._runs: Any = None
 
-    def start_long_runs(self, amplitude: list[float], steps: Any) -> str:
-        """Wait for the SSP, then start one long run per communication step of ``steps``
-        (``output.long_run_steps``: a zero-order hold, first order in h); returns the SSP's
-        path."""
-        ssp, _ = self.controller.get()
-        self.runs = [_job(self.evaluator, self.selected, _cosim, ssp, self.selected.x0,
-                          amplitude, float(h)) for h in steps]
-        return ssp
+    def start_long_runs(self, amplitude: list[float], steps: Any) -> None:
+        """One long run per communication step of ``steps`` (``output.long_run_steps``: a
+        zero-order hold, first order in h) once the SSP is written: with workers, a thread
+        of this process waits for it and starts them, so that this process goes on."""
+        def start() -> tuple[str, list[Any]]:
+            ssp, _ = self.controller.get()
+            return ssp, [_job(self.evaluator, self.selected, _cosim, ssp, self.selected.x0,
+                              amplitude, float(h)) for h in steps]
+
+        if self.background:
+            pool = ThreadPoolExecutor(1, thread_name_prefix="long-runs")
+            self._runs = pool.submit(start)
+            pool.shutdown(wait=False)  # returns at once; the thread ends after start()
+        else:
+            self._runs = _Later(lambda _: start(), self.selected.problem, ())
+
+    def long_runs(self) -> tuple[str, list[dict[str, Any]]]:
+        """The SSP's path and the results of the long runs (waits for them)."""
+        ssp, jobs = self._runs.result() if self.background else self._runs.get()
+        return ssp, [job.get() for job in jobs]
 
 
 def start_exports(evaluator: Any, selected: Any, export: Path) -> Exports:
@@ -95,7 +123,7 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     exported SSP runs in Ecos at each of ``long_run_steps``.  The
     results are already written, so a problem here is a warning, never a lost run.  Seconds
     per phase go into ``phases`` (the exports' own, measured where they ran)."""
-    from ..plots import plot_results
+    from ..plots import plot_design
     from ..report import write_report
     from ..results import load_results
 
@@ -108,21 +136,24 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
         log.warning("figures/report/exports not made: %s", exc)
         return
     fmu_loop = (results.summary.get("long_run") or {}).get("fmu_loop")
-    t0 = time.perf_counter()
-    ssp = None
-    if fmu_loop is not None:  # the SSP first: the long runs go on while the figures are drawn
+    if fmu_loop is not None:  # with workers, they run while the figures are drawn
         try:
             amp = [fmu_loop["amplitude"][k] for k in selected.problem.state_names]
-            ssp = exports.start_long_runs(amp, long_run_steps)
-        except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
-            log.warning("controller FMU/SSP not written: %s", exc)
-    waited = time.perf_counter() - t0
+        except (KeyError, TypeError) as exc:
+            log.warning("long co-simulation runs not made: no amplitude (%s)", exc)
+            fmu_loop = None
+        else:
+            exports.start_long_runs(amp, long_run_steps)
+    search_figures = _job(exports.evaluator, selected, _search_figures, str(out), formats)
     view = None
     t0 = time.perf_counter()
     try:
         view = selected.shown()
-        plot_results(results, view, out / "figures", formats)
+        plot_design(results, view, out / "figures", formats)
+        seconds = search_figures.get()  # drawn meanwhile in a worker (or now, here)
         phases["figures"] = {"seconds": time.perf_counter() - t0}
+        if exports.background:
+            phases["search_figures"] = {"seconds": seconds}
         t1 = time.perf_counter()
         path = write_report(results, view)
         phases["report"] = {"seconds": time.perf_counter() - t1}
@@ -131,11 +162,14 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     except Exception as exc:  # noqa: BLE001 - figures are a convenience on top of the results
         log.warning("figures/report not written: %s", exc)
     t0 = time.perf_counter()
-    if ssp is None and fmu_loop is None:
-        try:
+    ssp = runs = None
+    try:
+        if fmu_loop is None:
             ssp = exports.controller.get()[0]
-        except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
-            log.warning("controller FMU/SSP not written: %s", exc)
+        else:
+            ssp, runs = exports.long_runs()
+    except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
+        log.warning("controller FMU/SSP or its long co-simulation runs not made: %s", exc)
     try:
         seconds = exports.forms.get()
         if ssp is not None:
@@ -144,18 +178,10 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
         phases["exports"] = {"seconds": seconds}
     except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
         log.warning("closed-form exports not written: %s", exc)
-    if ssp is None or fmu_loop is None:
-        if exports.background:
-            phases["exports_waited"] = {"seconds": waited + time.perf_counter() - t0}
+    if exports.background:
+        phases["exports_waited"] = {"seconds": time.perf_counter() - t0}
+    if not runs:
         return
-    try:
-        runs = [job.get() for job in exports.runs]
-    except Exception as exc:  # noqa: BLE001 - a convenience on top of the results
-        log.warning("long co-simulation run not done: %s", exc)
-        return
-    finally:
-        if exports.background:
-            phases["exports_waited"] = {"seconds": waited + time.perf_counter() - t0}
     phases["long_cosim"] = {"seconds": sum(r["seconds"] for r in runs)}
     (out / "export" / "long_run.json").write_text(json.dumps(
         {"fmu_loop": fmu_loop, "cosim": runs}, indent=1, allow_nan=False) + "\n",
