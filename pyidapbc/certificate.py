@@ -87,7 +87,8 @@ class Certificate:
             self.warnings.append(
                 f"robustness: {len(bad)} of {len(robust.get('runs') or {})} runs with plant "
                 f"parameters changed by +-{100 * robust.get('relative_change', 0):g} % did not "
-                f"reach x* ({', '.join(bad)})")
+                f"end within {100 * robust.get('tolerance', ROBUST_TOL):g} % of the region's "
+                f"width of x* ({', '.join(bad)})")
 
 
 def _json(v: Any) -> Any:
@@ -181,21 +182,33 @@ def _roa(problem: DesignProblem, x_star: np.ndarray, x0: np.ndarray) -> dict[str
                       "(numerical check, no sum-of-squares proof)"}
 
 
+#: a robustness run passes when it ends within this fraction of the region's width of x*
+#: (``||(x(T) - x*) / width||``): with other plant parameters the equilibrium moves, and an
+#: IDA-PBC law designed for the nominal plant settles near x*, not at it
+ROBUST_TOL = 0.1
+
+
 def _robustness(problem: DesignProblem, x0: np.ndarray, x_star: np.ndarray, T: float,
                 rel: float) -> dict[str, Any]:
     """The controller with the nominal model (the study's FMU parameters) on the FMU with
     one parameter changed by ``+-rel`` (relative); parameters that do not enter the dynamics
-    (e.g. start values) are skipped.  Runs with the native closed loop: the law is computed
-    from the nominal instance, the state moves with the perturbed one."""
+    (e.g. start values: ``f + g u`` unchanged at 24 sampled states and inputs) are skipped.
+    Runs with the native closed loop: the law is computed from the nominal instance, the
+    state moves with the perturbed one."""
     from dataclasses import replace
 
     from .closed_loop import ClosedLoop
     from .fmu.instance import ModelExchangeInstance
 
     plant, target, task = problem.plant, problem.target, problem.task
-    out: dict[str, Any] = {"relative_change": rel, "horizon": T, "runs": {}, "skipped": []}
-    X = task.region.sample(8, seed=5)
-    U = np.ones((len(X), plant.m))
+    out: dict[str, Any] = {"relative_change": rel, "horizon": T, "runs": {}, "skipped": [],
+                           "tolerance": ROBUST_TOL}
+    # whether a parameter enters f(x) + g(x) u: at several inputs (at one alone, terms can
+    # cancel: a boost converter's L at a duty cycle of 1)
+    X0 = task.region.sample(8, seed=5)
+    U0 = np.random.default_rng(5).normal(size=(len(X0), plant.m))
+    X = np.vstack([X0, X0, X0])
+    U = np.vstack([np.zeros_like(U0), np.ones_like(U0), U0])
     base = plant.F(X, U)
     options = replace(problem.sim_options, time_budget=math.inf, max_steps=200_000)
     pos = task.index(task.position)
@@ -231,9 +244,9 @@ def _robustness(problem: DesignProblem, x0: np.ndarray, x_star: np.ndarray, T: f
                                                                     - x_star[pos]))}
             worst = max(worst, err)
     out["worst_final_error"] = worst
-    # failed: did not run to the end, or ended farther from x* than a tenth of the region
-    out["failed"] = [k for k, v in out["runs"].items()
-                     if v.get("status") != "ok" or not v.get("relative_error", math.inf) <= 0.1]
+    # failed: did not run to the end, or ended farther from x* than ROBUST_TOL of the region
+    out["failed"] = [k for k, v in out["runs"].items() if v.get("status") != "ok"
+                     or not v.get("relative_error", math.inf) <= ROBUST_TOL]
     return out
 
 

@@ -93,3 +93,127 @@ def test_certify_warns_when_the_trajectory_leaves_the_region():
         assert narrow.label.startswith("certified, ") or not narrow.certified
     finally:
         close_problem(problem)
+
+
+@pytest.fixture(scope="module")
+def boost(tmp_path_factory):
+    """A plant the shipped studies do not have: the averaged boost converter
+    (``tests/models/BoostConverter.mo``), regulated to q* = 2 with a degree-2 dictionary."""
+    from pyidapbc.builder import build_problem
+    from pyidapbc.config import load_study
+    from pyidapbc.fmu.build import build
+
+    from .conftest import ROOT
+
+    tmp = tmp_path_factory.mktemp("boost")
+    model = ROOT / "tests" / "models" / "BoostConverter.mo"
+    build(model, tmp)
+    (tmp / "boost.toml").write_text(f'''
+name = "boost"
+[plant]
+fmu = "BoostConverter.fmu"
+model = "{model.as_posix()}"
+[task]
+kind = "regulation"
+horizon = 10.0
+q_star = 2.0
+position = "q"
+x0 = {{ phi = 1.0, q = 1.0 }}
+domain = {{ phi = [0.2, 10.0], q = [0.2, 6.0] }}
+[dictionary]
+family = "polynomial"
+degree = 2
+[target]
+R_d = "diagonal"
+[search]
+seed_hamiltonian = "H"
+''', encoding="utf-8")
+    study = load_study(tmp / "boost.toml")
+    problem = build_problem(study)
+    yield study, problem
+    problem.close()
+
+
+def test_robustness_varies_a_parameter_that_cancels_at_one_input(boost):
+    """Whether a parameter enters f + g u is decided at several inputs: the boost
+    converter's inductance L cancels at a duty cycle of 1, yet it is varied; a start value
+    (phi_start) does not enter the dynamics and is not."""
+    from pyidapbc.certificate import ROBUST_TOL, _robustness
+
+    _, problem = boost
+    v = problem.seed_vectors(1, np.random.default_rng(0))[0]
+    x0 = problem.set_design(v)
+    rob = _robustness(problem, x0, np.asarray(problem.task.x_star), 10.0, 0.1)
+    assert rob["skipped"] == ["phi_start"]
+    assert {"L-10%", "L+10%", "E+10%", "C-10%", "R+10%"} <= set(rob["runs"])
+    assert rob["tolerance"] == ROBUST_TOL
+
+
+def test_refinement_keeps_R_d_nonnegative_on_the_region_not_only_the_sample(boost):
+    """SLSQP pushes a diagonal R_d down to the bound where it is imposed (the matching
+    sample) and it dipped to -0.3 between the points (the certificate then rejected every
+    refined design); with the worst points of a dense check set added to the pass, the
+    refined design has R_d >= 0 on a fresh sample (the certificate's) and a lower J_task."""
+    from pyidapbc.search.constraints import DampingCheck
+    from pyidapbc.search.evaluator import Evaluator
+    from pyidapbc.search.refine import refine
+
+    study, problem = boost
+    seeds = [problem.evaluate(v) for v in problem.seed_vectors(6, np.random.default_rng(0))]
+    start = min((e for e in seeds if e.feasible), key=lambda e: e.objectives["task"])
+    with Evaluator(problem, 1) as ev:
+        r = refine(ev, start, study.refine, label="boost")
+    assert r.improved and r.result.objectives["task"] < start.objectives["task"] - 0.1
+    problem.set_design(r.result.vector)
+    X = problem.task.region.sample(2000, seed=1)
+    assert np.linalg.eigvalsh(problem.target.evaluate(X).R_d)[:, 0].min() >= -1e-10
+    theta, masks, _ = problem.genome.decode(r.result.vector)
+    check = DampingCheck(problem)
+    assert check.worst(theta, masks).size == 0
+    bad = theta.copy()  # R_d[0, 0] = 1 - phi: negative on most of the region
+    T, nJ = problem.target.n_terms, len(problem.target.J_d_entries)
+    block = slice(T * (1 + nJ), T * (2 + nJ))
+    bad[block] = 0.0
+    names = problem.library.names
+    bad[T * (1 + nJ) + names.index("1")] = 1.0
+    bad[T * (1 + nJ) + names.index("phi")] = -1.0
+    lam = check.R_d_min(bad, masks | (np.arange(masks.size) >= T * (1 + nJ)))
+    worst = check.worst(bad, masks | (np.arange(masks.size) >= T * (1 + nJ)))
+    lo, hi = problem.task.region.lower, problem.task.region.upper
+    assert worst.size == 8 and lam[worst[0]] == lam.min() <= 1.0 - hi[0]  # phi at its top
+    assert np.all(np.diff(lam[worst]) >= 0) and np.all(lam[worst] < 0)
+    vertices = {tuple(x) for x in check.X[lam <= 1.0 - hi[0] + 1e-12]}
+    assert {(hi[0], lo[1]), (hi[0], hi[1])} <= vertices
+
+
+def test_the_report_names_every_candidate_the_certificate_rejected(tmp_path):
+    """A refined design with a better J_task that the certificate rejects is listed with
+    the reason, and marked NOT CERTIFIED in the best-task table (regulation: no rho or
+    closure columns, no orbit thresholds)."""
+    from pyidapbc.report.guarantee import _candidates
+    from pyidapbc.report.sections import _designs
+
+    class R:
+        dir = tmp_path
+        kind = "regulation"
+        summary = {
+            "certification": [
+                {"task": 5.012, "n_terms": 24, "certified": False, "selected": False,
+                 "failures": ["R_d is indefinite on the region (min eigenvalue -0.06)"],
+                 "warnings": []},
+                {"task": 5.131, "n_terms": 24, "certified": True, "selected": True,
+                 "failures": [], "warnings": ["x0 lies outside the estimated region"]}],
+            "designs": {"thresholds": {"eps_matching": 1e-10, "rho_max": None,
+                                       "closure_max": None, "max_terms": None,
+                                       "max_task": None},
+                        "best_task": {"n_terms": 24, "task": 5.012, "matching": 1e-23,
+                                      "mean_eta_sq": 2e-26, "certified": False}}}
+
+    text = "\n".join(_candidates(R))
+    assert "| 5.012 | 24 | **NOT CERTIFIED** | R_d is indefinite on the region" in text
+    assert "| 5.131 | 24 | certified (selected) | x0 lies outside" in text
+    designs = "\n".join(_designs(R))
+    assert "## Best-task design" in designs and "rho" not in designs
+    assert "closure" not in designs and "—" not in designs
+    assert "| best task (refined) | 24 | 5.012 |" in designs
+    assert designs.rstrip().endswith("**NOT CERTIFIED** (not selected) |")

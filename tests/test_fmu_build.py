@@ -156,7 +156,8 @@ def test_cli_builds(tmp_path):
     assert validate_fmu(str(tmp_path / "Microactuator.fmu")) == []
 
 
-@pytest.mark.parametrize("case", ["syntax", "unsupported", "unbalanced", "missing", "no-cc"])
+@pytest.mark.parametrize("case", ["syntax", "unsupported", "unbalanced", "unresolved", "missing",
+                                  "no-cc"])
 def test_cli_bad_input_is_one_line_and_leaves_nothing(tmp_path, case):
     out = tmp_path / "fmus"
     out.mkdir()
@@ -168,6 +169,8 @@ def test_cli_bad_input_is_one_line_and_leaves_nothing(tmp_path, case):
                        "  der(x) = if x > 0 then -1 else 1;\nend Bad;\n",
         "unbalanced": "model Bad\n  Real x(start = 1);\n  Real y;\nequation\n  der(x) = -x;\n"
                       "end Bad;\n",
+        "unresolved": "model Bad\n  Real x(start = 1, fixed = true);\nequation\n"
+                      "  der(x) = -qq;\nend Bad;\n",
     }
     if case in texts:
         model.write_text(texts[case])
@@ -180,7 +183,8 @@ def test_cli_bad_input_is_one_line_and_leaves_nothing(tmp_path, case):
     assert len(lines) == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     expected = {"syntax": "Bad.mo:4:", "unsupported": "Bad.mo:4: if-expression",
-                "unbalanced": "unbalanced", "missing": "no such Modelica file",
+                "unbalanced": "unbalanced", "unresolved": "Bad.mo:4: ",
+                "missing": "no such Modelica file",
                 "no-cc": "C compiler"}[case]
     assert expected in lines[0]
     if case != "no-cc":

@@ -77,7 +77,7 @@ def test_iwp_linear_seeds_are_certified_where_the_plant_energy_is_not(iwp):
     seeds = iwp.linear_seed_vectors(6, np.random.default_rng(0))
     assert len(seeds) == 6
     evaluations = [iwp.evaluate(v) for v in seeds]
-    certified = [e for e in evaluations if e.design_status == "certified" and not e.failed]
+    certified = [e for e in evaluations if e.design_status == "passed" and not e.failed]
     assert len(certified) >= 4, [e.design_status for e in evaluations]
     cos = iwp.library.names.index("cos(q1)")
     best = min(certified, key=lambda e: e.objectives["task"])

@@ -231,11 +231,11 @@ def test_refinement_stays_certified_with_few_simulations(tmp_path):
         problem = ev.local
         seeds = problem.seed_vectors(4, np.random.default_rng(0))
         start = problem.evaluate(seeds[0])
-        assert start.design_status == "certified"
+        assert start.design_status == "passed"
         r = refine(ev, start, study.refine.model_copy(update={"max_iter": 15}))
         eps = study.refine.eps_matching
         assert r.improved and merit(r.result, eps) < merit(start, eps)
-        assert r.result.design_status == "certified" and r.result.feasible
+        assert r.result.design_status == "passed" and r.result.feasible
         assert r.result.objectives["task"] < 0.5 * start.objectives["task"]
         assert r.evaluations <= 60
 

@@ -190,6 +190,7 @@ def test_report_lists_the_sparsest_good_design(tmp_path):
 
     class R:
         dir = tmp_path
+        kind = "orbit"
         summary = {"designs": {
             "thresholds": {"eps_matching": 1e-8, "rho_max": 0.94, "closure_max": 1e-5,
                            "max_terms": 15, "max_task": 0.01},
@@ -204,6 +205,7 @@ def test_report_lists_the_sparsest_good_design(tmp_path):
 
     text = "\n".join(_designs(R) + _long_run(R))
     assert "| sparsest good | 12 |" in text and "| best task (refined) | 213 |" in text
+    assert "| rho | closure |" in text and "rho <= 0.94" in text
     assert "Drift over 2 periods" in text and "FMU in the loop" in text
 
 

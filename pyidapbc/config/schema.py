@@ -128,8 +128,9 @@ class Study(Section):
                 "depend on the machine; raise time_budget (inf: none)"))
         seed_h, plant = self.search.seed_hamiltonian, self.plant
         if seed_h is not None and seed_h not in plant.output_names:
-            raise fail(f"{seed_h!r} is not an output of {plant.fmu.name} (outputs: "
-                       f"{', '.join(plant.output_names) or 'none'})", "search.seed_hamiltonian")
+            raise fail(f"{seed_h!r} is not an output of {plant.fmu.name} (outputs other "
+                       f"than states: {', '.join(plant.output_names) or 'none'})",
+                       "search.seed_hamiltonian")
         if seed_h is not None and plant.model is None:
             raise fail("needs plant.model (the symbolic twin)", "search.seed_hamiltonian")
         needs = {"best_matching": "matching", "best_task": "task"}

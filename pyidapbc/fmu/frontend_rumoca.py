@@ -137,7 +137,8 @@ def compile_model(path: Path, model: str | None, source: SourceFile) -> tuple[An
             if at:  # rumoca's own [file:line:column] at the end
                 line, first = int(at.group(1)), first[:at.start()]
             first = re.sub(r"^typecheck failed: \S+ failed in Typecheck: ", "", first)
-            missing = re.search(r"unresolved type reference: '([\w.]+)'", first)
+            missing = re.search(r"unresolved (?:type|component) reference: '([\w.]+)'",
+                                first)
             if missing:
                 line = line or _line_of_name(missing.group(1), source)
                 if missing.group(1).startswith("Modelica."):

@@ -146,5 +146,5 @@ def assess(target: TargetSystem, S: MatchingSample, options: InnerOptions | None
     elif opt.damping and not damped:
         result.status = "not_damped"
     else:
-        result.status = "certified"
+        result.status = "passed"
     return result

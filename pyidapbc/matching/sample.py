@@ -112,20 +112,22 @@ class InnerResult:
     exact: bool
     hessian_eigenvalues: list[float] = field(default_factory=list)
     R_d_min: float = math.nan  # smallest eigenvalue of R_d on the sample
-    status: str = "unmatched"  # certified | no_minimum | not_damped | unmatched
+    status: str = "unmatched"  # passed | no_minimum | not_damped | unmatched (on the sample;
+    # the certificate, on the whole region and the real plant, is another check)
     sweeps: int = 0  # iterations of the joint solve
     sdp: int = 0  # convex solves used
 
     @property
-    def certified(self) -> bool:
-        return self.status == "certified"
+    def passed(self) -> bool:
+        """Exact matching, a minimum of H_d and R_d >= 0, on the sample."""
+        return self.status == "passed"
 
     def violation(self, options: InnerOptions) -> float:
         """A constraint violation >= 0 for the search (0 when all imposed parts hold)."""
         v = max(0.0, math.log10(max(self.residual, 1e-300) / options.exact_tol))
         if options.minimum and self.hessian_eigenvalues:
             lam = np.array(self.hessian_eigenvalues)
-            # the same threshold as assess(): status "certified" <=> no violation
+            # the same threshold as assess(): status "passed" <=> no violation
             need = 0.5 * options.hessian_margin * max(float(np.max(np.abs(lam))), 1e-300)
             v += max(0.0, (need - float(lam.min())) / max(need, 1e-300))
         elif options.minimum:

@@ -17,8 +17,8 @@ from ..errors import cli_main
 from ..plots import Shown, plot_results
 from ..results import Results, load_results
 from .format import indefinite_intervals, latex_forms
+from .guarantee import _certificate
 from .sections import (
-    _certificate,
     _closed_forms,
     _damping,
     _designs,

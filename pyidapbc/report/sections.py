@@ -145,7 +145,7 @@ def _metrics(results: Results, design: Shown) -> list[str]:
     m = (a.get("metrics") or {}) | {k: v for k, v in met.items()
                                      if k in ("closure", "period_drift")
                                      and not (a.get("metrics") or {}).get(k)}
-    if m.get("closure") is not None:
+    if orbit and m.get("closure") is not None:
         rows.append(("closure \\|\\|x(T) - x(0)\\|\\|", _fmt(m["closure"], ".3g"), "—"))
     drift = m.get("period_drift") or []
     if drift:
@@ -157,69 +157,6 @@ def _metrics(results: Results, design: Shown) -> list[str]:
                  _fmt(float(np.nanmin(lam)), ".3g") if np.isfinite(lam).any() else "—",
                  r("R_d_min")))
     return ["## Metrics", "", *_table(rows, ("quantity", "this study", source))]
-
-
-def _certificate(results: Results) -> list[str]:
-    """The guarantee of a regulation design, first in the report."""
-    c = results.summary.get("certificate")
-    if c is None:
-        return []
-    lines = ["## Certificate", ""]
-    if c.get("certified"):
-        lines += ["The selected design is **certified**: exact matching on the region, x* an "
-                  "equilibrium of the closed loop, a strict minimum of H_d at x*, R_d >= 0 on "
-                  "the region, exponential stability at x*, and the closed loop from x0 reaches "
-                  "x* (numerical checks on dense samples of the region; no sum-of-squares "
-                  "proof).", ""]
-    else:
-        lines += ["**NOT CERTIFIED.** The selected design does not carry the IDA-PBC "
-                  "guarantee; do not use it as a certified controller:", ""]
-        lines += [f"- **{reason}**" for reason in c.get("failures") or []] + [""]
-    for w in c.get("warnings") or []:
-        lines += [f"**Warning: {w}.**", ""]
-    roa, run = c.get("roa") or {}, c.get("long_run") or {}
-    m = c.get("matching") or {}
-    jac = c.get("jacobian_eigenvalues") or []
-    rows = [
-        ("x*", ", ".join(f"{k} = {_fmt(v, '.6g')}" for k, v in (c.get("x_star") or {}).items())),
-        ("u*", ", ".join(_fmt(v, ".6g") for v in c.get("u_star") or [])),
-        ("equilibrium residual \\|x'(x*)\\| (relative)", _fmt(c.get("equilibrium_residual"),
-                                                              ".3g")),
-        ("\\|grad H_d(x*)\\|", _fmt(c.get("grad_H_d_norm"), ".3g")),
-        ("Hessian of H_d at x*: eigenvalues", ", ".join(_fmt(v, ".4g")
-                                                        for v in c.get("hessian_eigenvalues")
-                                                        or [])),
-        ("closed-loop Jacobian at x*: eigenvalues", _mu(jac)),
-        ("min eig R_d on the region", _fmt(c.get("R_d_min"), ".3g")),
-        ("matching on the region: mean / max \\|\\|eta\\|\\|^2 (fresh sample)",
-         f"{_fmt(m.get('validation_mean'), '.3g')} / {_fmt(m.get('validation_max'), '.3g')} "
-         f"({m.get('validation_samples')} points; fit sample {_fmt(m.get('fit_mean'), '.3g')})"),
-        ("max dH_d/dt on the sublevel set", _fmt(c.get("dH_d_dt_max"), ".3g")),
-        ("region of attraction estimate", f"H_d < {_fmt(roa.get('level'), '.6g')} (limited by "
-         f"{roa.get('limited_by')}; {100 * (roa.get('fraction_of_region') or 0):.1f}% of the "
-         f"region; x0 inside: {roa.get('x0_inside')})"),
-        (f"long run to {_fmt(run.get('horizon'))} s", f"relative error at the end "
-         f"{_fmt(run.get('final_error'), '.3g')}, max over the last horizon "
-         f"{_fmt(run.get('max_error_last_horizon'), '.3g')} ({run.get('status')})"),
-    ]
-    rob = c.get("robustness") or {}
-    if rob.get("runs"):
-        failed = rob.get("failed") or []
-        rows.append((f"robustness: plant parameters +-{100 * rob.get('relative_change', 0):g} %",
-                     (f"**{len(failed)} of {len(rob['runs'])} runs did not reach x*** "
-                      f"({', '.join(failed)}); " if failed else
-                      f"all {len(rob['runs'])} runs reach x*; ")
-                     + f"worst final error {_fmt(rob.get('worst_final_error'), '.3g')} (not "
-                     f"varied: {', '.join(rob.get('skipped') or []) or 'none'})"))
-    lines += _table(rows, ("check", "value"))
-    if rob.get("runs"):
-        lines += ["<details><summary>robustness runs</summary>", ""]
-        lines += _table([(k, v.get("status"), _fmt(v.get("final_error"), ".3g"),
-                          _fmt(v.get("final_position_error"), ".3g"))
-                         for k, v in rob["runs"].items()],
-                        ("plant", "status", "final state error", "final position error"))
-        lines += ["</details>", ""]
-    return lines
 
 
 def _stability(results: Results) -> list[str]:
@@ -253,34 +190,49 @@ def _stability(results: Results) -> list[str]:
 
 def _designs(results: Results) -> list[str]:
     """The sparsest good design beside the best-task one, and the sparse refinement's path
-    (``summary.json`` ``designs``)."""
+    (``summary.json`` ``designs``); rho and closure for an orbit only, and for a task with an
+    equilibrium whether the certificate passed the best-task design."""
     d = results.summary.get("designs")
     if not d:
         return []
     th = d.get("thresholds") or {}
-    lines = ["## Sparsest good design and best-task design", "",
-             "Good: mean \\|\\|eta\\|\\|^2 <= " + _fmt(th.get("eps_matching"), ".3g")
-             + ", J_task <= " + _fmt(th.get("max_task"), ".3g") + ", rho <= "
-             + _fmt(th.get("rho_max"), ".3g") + " (largest modulus of the non-trivial Floquet "
-             "multipliers at x(0)), closure <= " + _fmt(th.get("closure_max"), ".3g")
-             + ", at most " + _fmt(th.get("max_terms")) + " terms.", ""]
+    orbit = results.kind == "orbit"
+    sparse = "sparsest_good" in d
+    good = [f"mean \\|\\|eta\\|\\|^2 <= {_fmt(th.get('eps_matching'), '.3g')}"]
+    for key, text in (("max_task", "J_task <= {}"), ("rho_max", "rho <= {} (largest modulus "
+                      "of the non-trivial Floquet multipliers at x(0))"),
+                      ("closure_max", "closure <= {}"), ("max_terms", "at most {} terms")):
+        if th.get(key) is not None:
+            good.append(text.format(_fmt(th[key], ".3g")))
+    lines = ["## Sparsest good design and best-task design" if sparse else
+             "## Best-task design", "",
+             ("Good: " if sparse else "Exactly matched: ") + ", ".join(good) + ".", ""]
     header = ("design", "terms", "J_task", "matching (region)", "mean eta^2 (trajectory)",
-              "rho", "closure")
+              *(("rho", "closure") if orbit else ()))
+    checked = any("certified" in (d.get(k) or {}) for k in ("best_task", "sparsest_good"))
+    if checked:
+        header += ("certificate",)
 
     def row(name: str, r: dict[str, Any]) -> tuple[Any, ...]:
-        return (name, _fmt(r.get("n_terms")), _fmt(r.get("task")),
-                _fmt(r.get("matching"), ".3g"), _fmt(r.get("mean_eta_sq"), ".3g"),
-                _fmt(r.get("rho")), _fmt(r.get("closure"), ".3g"))
+        cells = [name, _fmt(r.get("n_terms")), _fmt(r.get("task")),
+                 _fmt(r.get("matching"), ".3g"), _fmt(r.get("mean_eta_sq"), ".3g")]
+        if orbit:
+            cells += [_fmt(r.get("rho")), _fmt(r.get("closure"), ".3g")]
+        if checked:
+            v = r.get("certified")
+            cells.append("not checked" if v is None else "certified" if v else
+                         "**NOT CERTIFIED** (not selected)")
+        return tuple(cells)
 
-    rows = []
+    rows: list[tuple[Any, ...]] = []
     if d.get("sparsest_good"):
         rows.append(row("sparsest good", d["sparsest_good"]))
-    elif "sparsest_good" in d:
-        rows.append(("sparsest good", "none found", "", "", "", "", ""))
+    elif sparse:
+        rows.append(("sparsest good", "none found", *[""] * (len(header) - 2)))
     if d.get("best_task"):
         rows.append(row("best task (refined)", d["best_task"]))
     lines += _table(rows, header)
-    if "sparsest_good" in d and not d.get("sparsest_good"):
+    if sparse and not d.get("sparsest_good"):
         lines += ["**No design meets these thresholds: the selected design is the best-ranked "
                   "candidate and does NOT meet them.**", ""]
     path = d.get("sparse_path") or []

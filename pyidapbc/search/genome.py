@@ -79,7 +79,7 @@ class Evaluation:
     status: str  # "ok" or the closed loop's failure
     metrics: dict[str, float] = field(default_factory=dict)
     violation: float = 0.0  # of the task's requirements; 0 = satisfied
-    design_status: str = "unchecked"  # certified | no_minimum | not_damped | unmatched
+    design_status: str = "unchecked"  # passed | no_minimum | not_damped | unmatched
 
     @property
     def failed(self) -> bool:

@@ -46,17 +46,14 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from ..matching import _damping_rows, _hessian
 from .chart import _Chart
+from .constraints import ROUNDS, DampingCheck, damping_rows, imposes_damping, inequalities
 from .evaluator import Evaluator
 from .floquet import floquet_radius, rho_gradient
 from .problem import PENALTY, DesignProblem, Evaluation
 
 log = logging.getLogger("pyidapbc.refine")
 
-#: R_d >= DAMPING_FLOOR on the sample: SLSQP's tolerance must not leave R_d at -1e-17, which
-#: the design's check counts as a violation
-DAMPING_FLOOR = 1e-9
 #: rho of a design whose monodromy run failed (far outside any rho_max)
 RHO_FAILED = 10.0
 #: step along the dominant Floquet eigenvector in x0 (unit vector, state units) of the
@@ -103,7 +100,9 @@ class _Pass:
 
     def __init__(self, problem: DesignProblem, v0: np.ndarray, config: Any,
                  progress: Progress | None, label: str, rho_max: float | None = None,
-                 max_iter: int | None = None, closure_max: float | None = None) -> None:
+                 max_iter: int | None = None, closure_max: float | None = None,
+                 added: tuple[FloatArray, FloatArray] | None = None,
+                 check: DampingCheck | None = None) -> None:
         self.problem, self.config, self.progress, self.label = problem, config, progress, label
         self.rho_max, self.closure_max = rho_max, closure_max
         self.max_iter = int(max_iter if max_iter is not None else config.max_iter)
@@ -135,8 +134,11 @@ class _Pass:
         opt = problem.inner_options
         self.minimum = bool(opt is not None and opt.minimum and
                             problem.sample.d2Phi_star is not None)
-        self.damping = bool(opt is not None and opt.damping and problem.target.R_d_entries
-                            and not problem.structure.psd)
+        self.damping = imposes_damping(problem)
+        self.check = check  # the best design must have R_d >= 0 on its dense set too
+        self.last: FloatArray | None = None  # the design where SLSQP ended last
+        if self.damping:  # the rows carrying R_d >= 0: the sample's, and ``added`` points'
+            self._damp = damping_rows(problem, added)
         self.margin = opt.hessian_margin if opt is not None else 0.0
 
     # -- the design at a point of the chart -------------------------------------------------
@@ -184,7 +186,9 @@ class _Pass:
                 out = (value, np.concatenate([grad[:k] @ D, grad[k:]]), float(r @ r),
                        np.concatenate([g_cl[:k] @ D, g_cl[k:]]))
                 if self._feasible(theta) and (self.best is None or value < self.best[0]) \
-                        and self._closed(float(r @ r)) and self._stable(x, learned):
+                        and self._closed(float(r @ r)) and self._stable(x, learned) \
+                        and (self.check is None or not self.check.worst(theta, self.masks, 1)
+                             .size):
                     self.best = (value, theta, learned.copy())
         self.cache[key] = out
         return out
@@ -292,64 +296,8 @@ class _Pass:
 
     # -- inequality constraints and their gradients in theta (active coordinates) -----------
     def _inequalities(self, theta: FloatArray) -> tuple[list[float], list[FloatArray]]:
-        p = self.problem
-        vals: list[float] = []
-        grads: list[FloatArray] = []
-        bound = p.genome.bound
-        xa = theta[self.act]
-        for sign in (1.0, -1.0):  # |theta| <= bound
-            vals += list((bound - sign * xa) / bound)
-            grads += [(-sign / bound) * e for e in np.eye(self.act.size)]
-        T = p.target.n_terms
-        if self.minimum:
-            S = p.sample
-            assert S.d2Phi_star is not None
-            act_h = self.act[self.act < T]
-            lam, V = np.linalg.eigh(_hessian(S, act_h, theta[act_h]))
-            big = int(np.argmax(np.abs(lam)))
-            scale = max(abs(float(lam[big])), 1e-12)
-            margin = self.margin * (1.0 + 1e-6)  # strictly inside the inner problem's check
-            value = (float(lam[0]) - margin * abs(float(lam[big]))) / scale
-            H = S.d2Phi_star[act_h]
-            d0 = np.einsum("i,tij,j->t", V[:, 0], H, V[:, 0])
-            db = np.einsum("i,tij,j->t", V[:, big], H, V[:, big]) * np.sign(lam[big])
-            g = np.zeros(self.act.size)
-            g[:act_h.size] = (d0 - margin * db) / scale
-            vals.append(value)
-            grads.append(g)
-        if self.damping:
-            tgt = p.target
-            S = p.sample
-            nJ = len(tgt.J_d_entries)
-            if tgt.structure.R_d_form == "diagonal":
-                for e in range(len(tgt.R_d_entries)):
-                    cols = np.flatnonzero((self.act >= T * (1 + nJ + e)) &
-                                          (self.act < T * (2 + nJ + e)))
-                    if not cols.size:
-                        continue
-                    terms = self.act[cols] - T * (1 + nJ + e)
-                    Phi = S.Phi[:, terms]
-                    vals += list(Phi @ theta[self.act[cols]] - DAMPING_FLOOR)
-                    for row in Phi:
-                        g = np.zeros(self.act.size)
-                        g[cols] = row
-                        grads.append(g)
-            else:  # full R_d: the smallest eigenvalue per damping point
-                rows = _damping_rows(tgt, S, p.inner_options.damping_points)  # type: ignore
-                tgt.theta = theta
-                R = tgt.evaluate_features(S.Phi[rows], S.dPhi[rows]).R_d
-                for s_i, Rs in zip(rows, R, strict=True):
-                    lam, V = np.linalg.eigh(Rs)
-                    v = V[:, 0]
-                    g = np.zeros(self.act.size)
-                    for e, (i, j) in enumerate(tgt.R_d_entries):
-                        cols = np.flatnonzero((self.act >= T * (1 + nJ + e)) &
-                                              (self.act < T * (2 + nJ + e)))
-                        coef = v[i] * v[j] * (1.0 if i == j else 2.0)
-                        g[cols] = coef * S.Phi[s_i, self.act[cols] - T * (1 + nJ + e)]
-                    vals.append(float(lam[0]) - DAMPING_FLOOR)
-                    grads.append(g)
-        return vals, grads
+        return inequalities(self.problem, self.act, theta, self.margin if self.minimum
+                            else None, self._damp if self.damping else None)
 
     def _constraints(self, chart: _Chart) -> dict:
         def fun(z: FloatArray) -> FloatArray:
@@ -409,10 +357,14 @@ class _Pass:
                            **kwargs)
             if self.iterations == start_iterations:
                 self.iterations += 1  # a chart that ended before its first iteration
+            w = self._split(np.asarray(res.x), chart)[0]
+            x_end = chart.point(w)[0]
+            if x_end is not None:  # where SLSQP ended (the best kept may be an earlier point)
+                self.last = self.theta.copy()
+                self.last[self.act] = x_end
             if self.best is None:
                 break
             _, theta_b, learned_b = self.best
-            w = self._split(np.asarray(res.x), chart)[0]
             at_edge = bool(w.size and np.max(np.abs(w)) >= 0.999 * r)
             improved = self.best[0] < before * (1 - 1e-9)
             theta, learned = theta_b.copy(), learned_b.copy()
@@ -447,13 +399,29 @@ def _pass(evaluator: Evaluator, v0: np.ndarray, config: Any,
     problem = evaluator.local
     n_active = int(np.count_nonzero(problem.genome.decode(v0)[1]))
     rho = rho_max if n_active <= RHO_MAX_ACTIVE else None
-    run = _Pass(problem, v0, config, progress, label, rho, max_iter, closure_max)
-    theta, learned = run.run()
+    added: tuple[FloatArray, FloatArray] | None = None
+    iterations = simulations = 0
+    check = DampingCheck(problem) if imposes_damping(problem) else None
+    for _ in range(ROUNDS):  # R_d >= 0 on the region: the worst points added, again
+        run = _Pass(problem, v0, config, progress, label, rho, max_iter, closure_max, added,
+                    check)
+        theta, learned = run.run()
+        iterations += run.iterations
+        simulations += run.simulations
+        if check is None or run.last is None:
+            break
+        worst = check.worst(run.last, run.masks)  # where SLSQP ended, not the best kept
+        if not worst.size:
+            break
+        log.debug("refine %s: R_d < 0 at %d points of the region (min %.3g): added", label,
+                  worst.size, float(check.R_d_min(run.last, run.masks)[worst[0]]))
+        added = (check.Phi[worst], check.dPhi[worst]) if added is None else \
+            (np.vstack([added[0], check.Phi[worst]]), np.vstack([added[1], check.dPhi[worst]]))
     genome = problem.genome
     v = genome.encode(theta, run.masks, learned)
     # judged like every design: one more run (and the monodromy when stability counts)
     result = problem.evaluate(v, inner=False, stability=rho_max is not None)
-    return result, run.iterations, run.simulations + 1
+    return result, iterations, simulations + 1
 
 
 def refine(evaluator: Evaluator, start: Evaluation, config: Any,

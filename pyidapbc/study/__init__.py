@@ -40,6 +40,7 @@ from .selection import (
     _first_name,
     _start_refine,
     _start_sparse,
+    certified_as,
 )
 
 log = logging.getLogger("pyidapbc.study")
@@ -236,7 +237,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             _enter("certification")
             t0 = time.perf_counter()
             best = sparse.best if sparse is not None else None
-            selected, certificate = _choose(study, problem, candidates, front, best)
+            selected, certificate, checks = _choose(study, problem, candidates, front, best)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
             # the controller FMU, SSP and closed forms (and an orbit's long co-simulation
             # runs) in a worker while this process analyses the design and draws figures
@@ -252,14 +253,20 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                            "feasible_front": sum(e.feasible for e in front)},
                 "refined": {k: {"start": r.start.objectives, "result": r.result.objectives,
                                 "iterations": r.iterations, "evaluations": r.evaluations,
-                                "improved": r.improved} for k, r in refined.items()},
+                                "improved": r.improved,
+                                "certified": certified_as(checks, r.result) if checks else None}
+                            for k, r in refined.items()},
             }
-            extra["designs"] = _designs(study, problem, refined, candidates, sparse)
+            if checks:
+                extra["certification"] = checks
+            extra["designs"] = _designs(study, problem, refined, candidates, sparse, checks)
             if do_sparse and extra["designs"].get("sparsest_good") is None:
                 log.warning("warning: %s", _no_good_design(extra["designs"]))
             if certificate is not None:
                 extra["certificate"] = certificate.to_dict()
-                log.info("certificate: %s%s", certificate.label,
+                log.info("certificate of the selected design (J_task %.4g, %d terms): %s%s",
+                         selected.objectives.get("task", math.nan), selected.n_terms,
+                         certificate.label,
                          "" if certificate.certified else " (" + "; ".join(certificate.failures)
                          + ")")
                 for w in certificate.warnings:
@@ -300,6 +307,11 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     finally:
         problem.close()
     return summary
+
+
+def _number(v: Any) -> float:
+    """A summary number for a log line (``None``, a missing value, is NaN; 0 stays 0)."""
+    return math.nan if v is None else float(v)
 
 
 def _no_good_design(designs: dict[str, Any]) -> str:
@@ -423,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
         label = "**NOT CERTIFIED**" if not cert["certified"] else \
             "certified" if n == 0 else f"certified, {n} warning{'s' * (n > 1)} (report.md)"
     log.info("selected: task=%.4g mean_eta_sq=%.3g n_terms=%d%s; results in %s",
-             sel["objectives"]["task"], sel["metrics"].get("mean_eta_sq") or float("nan"),
+             sel["objectives"]["task"], _number(sel["metrics"].get("mean_eta_sq")),
              sel["n_terms"], f" -- {label}" if label else "", out)
     designs = summary.get("designs") or {}
     if "sparse_path" in designs and designs.get("sparsest_good") is None:

@@ -32,7 +32,9 @@ class Progress:
     def update(self, row: dict) -> None:
         self.done = row["generation"]
         self.evals += row.get("batch", 0)
-        shown = {k[7:]: v for k, v in row.items() if k.startswith("design_")}
+        # design_status is the inner problem's verdict on its sample, not the certificate's
+        shown = {("inner" if k == "design_status" else k[7:]): v for k, v in row.items()
+                 if k.startswith("design_")}
         text = " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                         for k, v in shown.items())
         text += f" feasible={row.get('feasible', 0)}"

@@ -165,9 +165,11 @@ def _design_row(e: Any) -> dict[str, Any]:
             "closure": num(e.metrics.get("closure")), "status": e.status}
 
 
-def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: Any) -> dict:
+def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: Any,
+             checks: list[dict[str, Any]] | None = None) -> dict:
     """``summary.json`` ``designs``: the sparsest good design (the sparse refinement's), the
-    best-task design among the refined candidates (with its rho), and the sparse path."""
+    best-task design among the refined candidates (with its rho and, from ``checks``
+    (:func:`_choose`), whether the certificate passed it), and the sparse path."""
     from ..search.refine import merit
 
     th = _thresholds(study)
@@ -180,14 +182,32 @@ def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: 
         if th.rho_max is not None and "rho" not in best.metrics:
             best = problem.evaluate(best.vector, inner=False, stability=True)
         out["best_task"] = _design_row(best)
+        if checks:  # a task with an equilibrium: what the certificate said of it
+            out["best_task"]["certified"] = certified_as(checks, best)
     if sparse is not None:
         out["sparsest_good"] = _design_row(sparse.best) if sparse.best is not None else None
         out["sparse_path"] = [_design_row(e) | {"good": th.meets(e)} for e in sparse.path]
     return out
 
 
+def _check_row(e: Any, cert: Any) -> dict[str, Any]:
+    """What the certificate said of candidate ``e`` (``summary.json`` ``certification``)."""
+    return {"task": float(e.objectives["task"]), "n_terms": int(e.objectives["complexity"]),
+            "certified": bool(cert.certified), "failures": list(cert.failures),
+            "warnings": list(cert.warnings), "selected": False}
+
+
+def certified_as(checks: list[dict[str, Any]], e: Any) -> bool | None:
+    """Whether the certificate passed design ``e`` among ``checks`` (None: not checked)."""
+    key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
+    for c in checks:
+        if (f"{c['task']:.6g}", c["n_terms"]) == key:
+            return c["certified"]
+    return None
+
+
 def _choose(study: Any, problem: Any, candidates: list, front: list | None = None,
-            sparse_best: Any = None) -> tuple[Any, Any]:
+            sparse_best: Any = None) -> tuple[Any, Any, list[dict[str, Any]]]:
     """The selected design: the sparsest good design of the sparse refinement when there is
     one (``search.max_terms``); else, for a task with an equilibrium, the best-ranked
     candidate that the certificate passes on the real plant, preferring one without warnings
@@ -195,7 +215,9 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
     leaving the region), then its robustness; else the best-ranked.  The rest of ``front``
     backs the candidates up: when no refined design or pick passes (e.g. a refinement that
     sped up the task's states and left another one slow), the best certified design of the
-    front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified."""
+    front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified.  Returns
+    the design, its certificate and what the certificate said of each candidate tried
+    (:func:`_check_row`)."""
     from ..builder import certificate_options
     from ..design import Design
     from ..search.refine import merit
@@ -209,9 +231,9 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
         ranked = [sparse_best] + [e for e in ranked
                                   if cap is None or e.objectives["complexity"] <= cap]
     if problem.task.x_star is None:
-        return Design.from_evaluation(problem, ranked[0], "selected"), None
+        return Design.from_evaluation(problem, ranked[0], "selected"), None, []
     options = certificate_options(study)
-    chosen, certificate = None, None
+    chosen, certificate, checks = None, None, []
     tried: set[tuple[str, int]] = set()
     backup = sorted((e for e in front or [] if not any(e is c for c in candidates)),
                     key=lambda e: merit(e, eps))
@@ -230,24 +252,32 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
         tried.add(key)
         d = Design.from_evaluation(problem, e, "selected")
         cert = d.certify(options)
+        checks.append(_check_row(e, cert))
         if not cert.certified:
-            log.info("candidate task=%.4g not certified: %s", e.objectives["task"],
+            log.info("candidate J_task %.4g (%d terms) not certified, not selected: %s",
+                     e.objectives["task"], int(e.objectives["complexity"]),
                      "; ".join(cert.failures))
             continue
         if chosen is None or not cert.warnings:
-            chosen, certificate = d, cert
+            chosen, certificate, pick = d, cert, checks[-1]
         if not cert.warnings:
             break
     if chosen is None:
         chosen = Design.from_evaluation(problem, ranked[0], "selected")
         certificate = chosen.certify(options)
+        pick = _check_row(ranked[0], certificate)
+        if certified_as(checks, ranked[0]) is None:
+            checks.append(pick)
+    for c in checks:
+        c["selected"] = c is pick or (c["task"], c["n_terms"]) == (pick["task"],
+                                                                    pick["n_terms"])
     if study.certificate.robustness > 0 and certificate is not None:
         from ..certificate import _robustness
 
         certificate.add_robustness(_robustness(
             problem, chosen.x0, problem.task.x_star,
             study.certificate.long_run * problem.task.horizon, study.certificate.robustness))
-    return chosen, certificate
+    return chosen, certificate, checks
 
 
 def _first_name(refined: dict[str, Any], r: Any) -> str:
