@@ -188,10 +188,15 @@ def ssp_step(horizon: float, step: float | None) -> float:
     return horizon / max(1, math.ceil(horizon / h - 1e-9))
 
 
+#: the controller's common-subexpression optimizations (:func:`pyidapbc.fmu.codegen.generate`):
+#: none, half the time of "basic" on a large design (1.3 -> 0.6 s for 59 terms)
+CONTROLLER_CSE = None
+
+
 def build_controller_fmu(problem: DesignProblem, x0: np.ndarray, out_dir: Path) -> Path:
     """Compile the design loaded in ``problem`` into ``out_dir/IDAPBCController.fmu``."""
     model = controller_model(problem, x0=x0)
-    return build_model(model, out_dir).fmu
+    return build_model(model, out_dir, cse=CONTROLLER_CSE).fmu
 
 
 def export_closed_loop(problem: DesignProblem, x0: np.ndarray, out_dir: Path,
@@ -199,7 +204,7 @@ def export_closed_loop(problem: DesignProblem, x0: np.ndarray, out_dir: Path,
     """The controller FMU, ``closed_loop.ssp`` and ``controller.json`` in ``out_dir`` for the
     design loaded in ``problem``; returns the SSP's path."""
     model = controller_model(problem, x0=x0)
-    fmu = build_model(model, out_dir).fmu
+    fmu = build_model(model, out_dir, cse=CONTROLLER_CSE).fmu
     plant_fmu = Path(problem.plant.fmu)
     if not plant_fmu.is_file():
         raise UserError(f"{plant_fmu}: plant FMU not found")

@@ -250,6 +250,16 @@ class Design:
                                               forms=forms)
         return self._cache["analysis"]
 
+    def long_run(self, n_periods: int) -> dict[str, Any]:
+        """The drift of an orbit over ``n_periods`` periods with the FMU in the loop
+        (:func:`pyidapbc.analysis.long_run`)."""
+        key = f"long_run{n_periods}"
+        if key not in self._cache:
+            from .analysis import long_run
+
+            self._cache[key] = long_run(self.problem, self.vector_unclipped(), n_periods)
+        return self._cache[key]
+
     def adopt_analysis(self, analysis: dict[str, Any]) -> None:
         """Keep ``analysis``: :meth:`analyze` of this design computed elsewhere (on its copy
         in an evaluation worker, :meth:`portable`)."""

@@ -168,6 +168,8 @@ def test_background_refinement_and_exports_give_the_serial_results(tmp_path):
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
     assert sa["refined"] == sb["refined"] and sa["designs"] == sb["designs"]
     assert sa["selected"]["objectives"] == sb["selected"]["objectives"]
+    # the analysis may be made while the sparse refinement runs (prepare_orbit): the same
+    assert sa["analysis"] == sb["analysis"] and sa["long_run"] == sb["long_run"]
     log = (b / "run.log").read_text()
     assert "refining best_task in the background" in log
     assert "sparse refinement started in the background" in log

@@ -113,9 +113,11 @@ def package(generated: GeneratedFMU, out_dir: Path) -> BuildResult:
     return BuildResult(target, generated.guid, output)
 
 
-def build_model(model: SymbolicModel, out_dir: str | Path) -> BuildResult:
-    """Generate, compile and package one symbolic model."""
-    return package(generate(model), Path(out_dir))
+def build_model(model: SymbolicModel, out_dir: str | Path, cse: str | None = "basic"
+                ) -> BuildResult:
+    """Generate (``cse``: see :func:`pyidapbc.fmu.codegen.generate`), compile and package
+    one symbolic model."""
+    return package(generate(model, cse), Path(out_dir))
 
 
 def build(source: str | Path, out_dir: str | Path, model: str | None = None) -> BuildResult:

@@ -56,12 +56,15 @@ def _read_header(name: str) -> str:
     return resources.files(fmpy).joinpath("c-code", name).read_text(encoding="utf-8")
 
 
-def generate(model: SymbolicModel) -> GeneratedFMU:
-    """All text files of the FMU (sources and model description), with the content GUID."""
+def generate(model: SymbolicModel, cse: str | None = "basic") -> GeneratedFMU:
+    """All text files of the FMU (sources and model description), with the content GUID.
+    ``cse``: sympy's common-subexpression optimizations, ``"basic"`` (common factors pulled
+    out: the smallest code; plant FMUs) or None (about half the time on large expressions,
+    ~2 % more code: the controller of a design, exported at the end of every study)."""
     rows = layout(model)
     files = {
         "modelDescription.xml": generate_model_description(model, rows),
-        "sources/model.c": generate_model_c(model, rows),
+        "sources/model.c": generate_model_c(model, rows, cse),
     }
     files |= {f"sources/{n}": _read_runtime(n) for n in RUNTIME_FILES}
     files |= {f"sources/{n}": _read_header(n) for n in HEADER_FILES}

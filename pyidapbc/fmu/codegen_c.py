@@ -112,8 +112,11 @@ def row_symbols(model: SymbolicModel) -> list[sp.Symbol]:
         [v.symbol for v in model.locals]
 
 
-def generate_model_c(model: SymbolicModel, rows: list[ScalarVariable]) -> str:
-    """The generated half of the C sources: sizes, start values and the equations."""
+def generate_model_c(model: SymbolicModel, rows: list[ScalarVariable],
+                     cse: str | None = "basic") -> str:
+    """The generated half of the C sources: sizes, start values and the equations
+    (``cse``: the optimizations of the common-subexpression elimination, see
+    :func:`pyidapbc.fmu.codegen.generate`)."""
     program = program_of(model)
     mapping = _symbol_map(model)
     nx, nu, ny, nw = len(model.states), len(model.inputs), len(model.outputs), len(model.locals)
@@ -195,7 +198,7 @@ def generate_model_c(model: SymbolicModel, rows: list[ScalarVariable]) -> str:
 
     def fn(signature: str, body: _Body, names: list[str], prologue: Sequence[str] = (),
            views: bool = False) -> str:
-        text = list(prologue) + body.render(_Printer())
+        text = list(prologue) + body.render(_Printer(), cse)
         joined = "\n".join(text)
         lines = [f"{signature} {{"]
         if views:  # the blocks of r[] the body reads

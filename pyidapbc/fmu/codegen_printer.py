@@ -204,7 +204,9 @@ class _Body:
         self.used = used
         return keep[::-1]
 
-    def render(self, printer: _Printer) -> list[str]:
+    def render(self, printer: _Printer, optimizations: str | None = "basic") -> list[str]:
+        """C statements of the live items, common subexpressions eliminated
+        (``optimizations``: sympy's ``cse`` pre- and post-processing)."""
         self.items = self._live()
         exprs = [e for item in self.items for e in item[2]]
         allowed = set().union(*(sp.sympify(v).free_symbols for v in self.mapping.values())) \
@@ -213,8 +215,8 @@ class _Body:
             stray = e.free_symbols - allowed
             if stray:
                 raise ValueError(f"internal error: unmapped symbols {sorted(map(str, stray))}")
-        temps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("s"), optimizations="basic",
-                                order="none") if exprs else ([], [])
+        temps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("s"),
+                                optimizations=optimizations, order="none") if exprs else ([], [])
         temp_deps = {}
         temp_index = {t: i for i, (t, _) in enumerate(temps)}
         for t, e in temps:

@@ -16,6 +16,7 @@ forever for a queue lock that a killed worker held).
 from __future__ import annotations
 
 import contextlib
+import importlib
 import multiprocessing as mp
 import os
 import pickle
@@ -42,10 +43,18 @@ _WORKER: DesignProblem | None = None
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(path: str) -> None:
+def _init_worker(path: str, ready: Any, modules: tuple[str, ...] = ()) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     tune_gc()
+    # started before the parent has built the problem (Evaluator.start): import what the
+    # problem needs meanwhile, then wait for it (and end if the parent is gone)
+    for name in ("scipy.linalg", *modules):
+        importlib.import_module(name)
+    parent = os.getppid()
+    while not ready.wait(1.0):
+        if os.getppid() != parent:
+            os._exit(0)
     # the problem comes through a private file, not the start-up pipe: a start-up message
     # larger than the pipe holds would keep the parent waiting until this process has
     # imported everything, one worker after the other
@@ -77,12 +86,20 @@ class _Later:
             self._result = self.fn(self.problem, *self.args)
         return self._result
 
+    def done(self) -> bool:
+        """Whether ``get()`` returns at once (it has been called)."""
+        return hasattr(self, "_result")
+
 
 class _Running:
     """The handle of :meth:`Evaluator.submit` in a worker: ``get()`` waits for the result."""
 
     def __init__(self, future: Future) -> None:
         self.future = future
+
+    def done(self) -> bool:
+        """Whether the worker has finished."""
+        return self.future.done()
 
     def get(self) -> Any:
         try:
@@ -93,9 +110,11 @@ class _Running:
 
 
 class Evaluator:
-    """Maps decision vectors to :class:`Evaluation` s; use as a context manager."""
+    """Maps decision vectors to :class:`Evaluation` s; use as a context manager.  ``problem``
+    may come later (:meth:`start`, then :meth:`attach`): the worker processes then start
+    (and import) while this process builds it."""
 
-    def __init__(self, problem: DesignProblem, workers: int = 1,
+    def __init__(self, problem: DesignProblem | None, workers: int = 1,
                  dask_address: str | None = None) -> None:
         self.workers = max(1, workers)
         self.dask_address = dask_address
@@ -103,7 +122,64 @@ class Evaluator:
         self._client: Client | None = None
         self._scratch: contextlib.ExitStack | None = None
         self._futures: list[Future] = []  # of submit(): close() waits for none of them
-        self.local = problem  # serial path, seeds and refinement
+        self._local = problem  # serial path, seeds and refinement
+        self._path: Path | None = None  # the pickled problem the workers load
+        self._ready: Any = None  # set when the file is written
+
+    @property
+    def local(self) -> DesignProblem:
+        """The problem of this process (the serial path, seeds and refinement)."""
+        if self._local is None:
+            raise RuntimeError("Evaluator: no problem attached yet")
+        return self._local
+
+    def start(self, modules: Sequence[str] = ()) -> Evaluator:
+        """Start the local worker processes now, before the problem is given
+        (:meth:`attach`): they import meanwhile, ``modules`` too (those of the objects the
+        problem holds, e.g. its study's).  Nothing for Dask or one worker."""
+        if self.dask_address or self.workers <= 1 or self._pool is not None:
+            return self
+        ctx = mp.get_context("spawn")
+        # one BLAS thread per worker: the workers already fill the cores
+        saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+        os.environ.update({k: "1" for k in _THREAD_VARS})
+        # the problem goes to the workers through a private file, not the start-up pipe
+        self._scratch = contextlib.ExitStack()
+        self._path = self._scratch.enter_context(scratch_dir("workers")) / "problem.pickle"
+        self._ready = ctx.Event()
+        # the workers inherit an ignored SIGINT (exec keeps SIG_IGN), so that a Ctrl-C
+        # while they start (and import numpy, ...) is no KeyboardInterrupt traceback in
+        # each of them; meanwhile SIGINT is blocked here, so the caller's own Ctrl-C stays
+        # pending (Linux never discards a blocked signal) and arrives after the spawn
+        main = threading.current_thread() is threading.main_thread()
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                             initializer=_init_worker,
+                                             initargs=(str(self._path), self._ready,
+                                                       tuple(modules)))
+            for _ in range(self.workers):  # each submit starts a worker (while none is
+                self._pool.submit(_ready)  # idle): all of them now, ignoring SIGINT
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, handler)
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        return self
+
+    def attach(self, problem: DesignProblem) -> None:
+        """Give the (started) workers their problem."""
+        self._local = problem
+        if self._path is not None and not self._ready.is_set():
+            tmp = self._path.with_name(".problem.pickle")
+            tmp.write_bytes(pickle.dumps(problem, protocol=pickle.HIGHEST_PROTOCOL))
+            tmp.replace(self._path)
+            self._ready.set()
 
     def __enter__(self) -> Evaluator:
         if self.dask_address:
@@ -113,36 +189,8 @@ class Evaluator:
             # one copy per worker, deserialised (and its FMU opened) once
             self._problem = self._client.scatter(self.local, broadcast=True, hash=False)
         elif self.workers > 1:
-            ctx = mp.get_context("spawn")
-            # one BLAS thread per worker: the workers already fill the cores
-            saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-            os.environ.update({k: "1" for k in _THREAD_VARS})
-            # the problem goes to the workers through a private file, not the start-up pipe
-            self._scratch = contextlib.ExitStack()
-            path = self._scratch.enter_context(scratch_dir("workers")) / "problem.pickle"
-            path.write_bytes(pickle.dumps(self.local, protocol=pickle.HIGHEST_PROTOCOL))
-            # the workers inherit an ignored SIGINT (exec keeps SIG_IGN), so that a Ctrl-C
-            # while they start (and import numpy, ...) is no KeyboardInterrupt traceback in
-            # each of them; meanwhile SIGINT is blocked here, so the caller's own Ctrl-C stays
-            # pending (Linux never discards a blocked signal) and arrives after the spawn
-            main = threading.current_thread() is threading.main_thread()
-            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-            try:
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
-                                                 initializer=_init_worker,
-                                                 initargs=(str(path),))
-                for _ in range(self.workers):  # each submit starts a worker (while none is
-                    self._pool.submit(_ready)  # idle): all of them now, ignoring SIGINT
-            finally:
-                if main:
-                    signal.signal(signal.SIGINT, handler)
-                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
-                for k, v in saved.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
+            self.start()
+            self.attach(self.local)
         return self
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
@@ -165,6 +213,7 @@ class Evaluator:
         if self._scratch is not None:
             self._scratch.close()
             self._scratch = None
+            self._path = None
         if self._client is not None:
             self._client.close()
             self._client = None

@@ -41,6 +41,7 @@ from .selection import (
     _start_refine,
     _start_sparse,
     certified_as,
+    prepare_orbit,
 )
 
 log = logging.getLogger("pyidapbc.study")
@@ -177,7 +178,14 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
         log.info("no checkpoint in %s: starting from the beginning", out)
     if dask:
         check_dask_address(dask)
-    problem = build_problem(study)
+    # the worker processes start (and import) while this process builds the problem
+    evaluator = Evaluator(None, workers, dask).start(("pyidapbc.config",))
+    try:
+        problem = build_problem(study)
+    except BaseException:
+        evaluator.close(abort=True)
+        raise
+    evaluator.attach(problem)
     try:
         check_seed_hamiltonian(study, problem)
         if problem.task.x_star is not None:
@@ -185,7 +193,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             log.info("equilibrium x* = %s, u* = %s (assigned from %s)",
                      {k: round(v, 6) for k, v in eq.as_dict().items()},
                      [round(float(v), 6) for v in eq.u], ", ".join(eq.given))
-        with _evaluator(Evaluator(problem, workers, dask), dask) as evaluator:
+        with _evaluator(evaluator, dask) as evaluator:
             from .. import results
 
             results.write_study_copy(out, study)
@@ -222,22 +230,35 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             _enter("refinement")
             # with workers, the picks are refined in one while the sparse refinement ends
             finish = _start_refine(study, evaluator, front, background=do_sparse)
-            sparse = None
-            if finish_sparse is not None:
+            sparse = prepared = None
+
+            def end_sparse() -> Any:
+                assert finish_sparse is not None
                 _enter("sparse refinement")
-                sparse, seconds = finish_sparse()
+                r, seconds = finish_sparse.finish()
                 phases["sparse"] = {"seconds": seconds,
-                                    "evaluations": sparse.evaluations if sparse else 0}
+                                    "evaluations": r.evaluations if r else 0}
+                return r
+
+            if finish_sparse is not None and finish_sparse.job is None:
+                sparse = end_sparse()  # serial: in this order, as always
             refined, candidates, refine_seconds = finish()
             phases["refinement"] = {
                 "seconds": refine_seconds,
                 "evaluations": sum(r.evaluations for k, r in refined.items()
                                    if k == _first_name(refined, r))}
+            if finish_sparse is not None and finish_sparse.job is not None:
+                if finish_sparse.running() and problem.task.kind == "orbit":
+                    log.info("while the sparse refinement runs: the analysis of the "
+                             "best-ranked candidate")
+                    prepared = prepare_orbit(study, problem, candidates)
+                sparse = end_sparse()
             phases["refine_and_sparse"] = {"seconds": time.perf_counter() - t_refine}
             _enter("certification")
             t0 = time.perf_counter()
             best = sparse.best if sparse is not None else None
-            selected, certificate, checks = _choose(study, problem, candidates, front, best)
+            selected, certificate, checks = _choose(study, problem, candidates, front, best,
+                                                    prepared)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
             # the controller FMU, SSP and closed forms (and an orbit's long co-simulation
             # runs) in a worker while this process analyses the design and draws figures
@@ -274,12 +295,9 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             if problem.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
                 _enter("analysis")
                 t0 = time.perf_counter()
-                a = selected.analyze()
+                a = selected.analyze()  # done already when it is the prepared design
                 extra["analysis"] = a
-                from ..analysis import long_run
-
-                extra["long_run"] = {"fmu_loop": long_run(problem, selected.vector_unclipped(),
-                                                          LONG_PERIODS)}
+                extra["long_run"] = {"fmu_loop": selected.long_run(LONG_PERIODS)}
                 log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in the "
                          "FMU loop", LONG_PERIODS, extra["long_run"]["fmu_loop"]["final"] or
                          math.nan, extra["long_run"]["fmu_loop"]["relative"] or math.nan)
@@ -305,7 +323,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 _enter("commit")
                 folder.commit()
     finally:
-        problem.close()
+        evaluator.close(abort=True)  # a no-op once closed; else (an error before the search)
+        problem.close()  # the started workers are killed
     return summary
 
 

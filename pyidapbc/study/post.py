@@ -2,8 +2,8 @@
 controller FMU and SSP, the closed forms, and for an orbit the long co-simulation runs of the
 exported SSP).  With evaluation workers the exports are made in them (the controller and SSP
 in one, the closed forms in another, then one long run per communication step) while this
-process analyses the design and draws the figures (those of the search in a worker too);
-without, here, in the same order."""
+process analyses the design and draws the figures (those of the search in a worker that is
+free by then); without, here, in the same order."""
 
 from __future__ import annotations
 
@@ -144,7 +144,11 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
             fmu_loop = None
         else:
             exports.start_long_runs(amp, long_run_steps)
-    search_figures = _job(exports.evaluator, selected, _search_figures, str(out), formats)
+    # the search's figures in a worker if one is free (the exports use both at first), else
+    # here after the design's
+    free = exports.background and (exports.controller.done() or exports.forms.done())
+    search_figures = _job(exports.evaluator if free else None, selected, _search_figures,
+                          str(out), formats)
     view = None
     t0 = time.perf_counter()
     try:
@@ -152,7 +156,7 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
         plot_design(results, view, out / "figures", formats)
         seconds = search_figures.get()  # drawn meanwhile in a worker (or now, here)
         phases["figures"] = {"seconds": time.perf_counter() - t0}
-        if exports.background:
+        if free:
             phases["search_figures"] = {"seconds": seconds}
         t1 = time.perf_counter()
         path = write_report(results, view)

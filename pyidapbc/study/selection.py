@@ -121,25 +121,29 @@ def _sparse_run(problem: Any, refine: Any, thresholds: Any, seed: int, max_iter:
     return r, time.perf_counter() - t0
 
 
-def _start_sparse(study: Any, evaluator: Any, problem: Any) -> Callable[[], tuple[Any, float]]:
-    """Start the sparse refinement (``search.max_terms``) from the seed design of the
-    dictionary (``search.seed_hamiltonian``): it does not depend on the search, so with
-    evaluation workers it runs in one of them while the search goes on (the search then has
-    one worker fewer until it ends); returns ``finish()``, which gives the result (None
-    without a seed) and its seconds and logs the path."""
-    th = _thresholds(study)
-    args = (study.refine, th, study.search.seed,
-            min(study.refine.sparse_iter, study.refine.max_iter))
-    job = evaluator.submit(_sparse_run, *args) if evaluator.processes else None
-    if job is not None:
-        log.info("sparse refinement started in the background")
+class SparseJob:
+    """The sparse refinement under way (:func:`_start_sparse`)."""
 
-    def finish() -> tuple[Any, float]:
-        if job is not None:
-            r, seconds = job.get()
+    def __init__(self, study: Any, evaluator: Any, problem: Any) -> None:
+        self.th = _thresholds(study)
+        self.problem = problem
+        self.args = (study.refine, self.th, study.search.seed,
+                     min(study.refine.sparse_iter, study.refine.max_iter))
+        self.job = evaluator.submit(_sparse_run, *self.args) if evaluator.processes else None
+        if self.job is not None:
+            log.info("sparse refinement started in the background")
+
+    def running(self) -> bool:
+        """Whether it still runs in a worker (this process is free meanwhile)."""
+        return self.job is not None and not self.job.done()
+
+    def finish(self) -> tuple[Any, float]:
+        """The result (None without a seed) and its seconds; logs the path."""
+        if self.job is not None:
+            r, seconds = self.job.get()
         else:
             bar = Progress("sparse", 1, unit="design")
-            r, seconds = _sparse_run(problem, *args, progress=bar.note)
+            r, seconds = _sparse_run(self.problem, *self.args, progress=bar.note)
             bar.step(1, "done")
             bar.close()
         if r is None:
@@ -149,10 +153,44 @@ def _start_sparse(study: Any, evaluator: Any, problem: Any) -> Callable[[], tupl
             log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
                      e.objectives["complexity"], e.objectives["task"],
                      e.objectives["matching"], e.metrics.get("rho", float("nan")),
-                     e.metrics.get("closure", float("nan")), " (good)" if th.meets(e) else "")
+                     e.metrics.get("closure", float("nan")),
+                     " (good)" if self.th.meets(e) else "")
         return r, seconds
 
-    return finish
+
+def _start_sparse(study: Any, evaluator: Any, problem: Any) -> SparseJob:
+    """Start the sparse refinement (``search.max_terms``) from the seed design of the
+    dictionary (``search.seed_hamiltonian``): it does not depend on the search, so with
+    evaluation workers it runs in one of them while the search goes on (the search then has
+    one worker fewer until it ends)."""
+    return SparseJob(study, evaluator, problem)
+
+
+def _ranked(study: Any, candidates: list, sparse_best: Any = None) -> list:
+    """The candidates in the order the selection tries them: the sparse refinement's good
+    design first (then none with more terms than allowed), then by :func:`merit`."""
+    from ..search.refine import merit
+
+    ranked = sorted(candidates, key=lambda e: merit(e, study.refine.eps_matching))
+    if sparse_best is not None:
+        cap = study.search.max_terms
+        ranked = [sparse_best] + [e for e in ranked
+                                  if cap is None or e.objectives["complexity"] <= cap]
+    return ranked
+
+
+def prepare_orbit(study: Any, problem: Any, candidates: list) -> Any:
+    """The design the selection hands over when the sparse refinement finds no good one
+    (the best-ranked candidate), with its closed forms, stability analysis and long run
+    computed now: while the sparse refinement still runs in a worker, this process would
+    only wait.  :func:`_choose` takes it when it selects that design (else it is unused)."""
+    from ..design import Design
+    from .post import LONG_PERIODS
+
+    d = Design.from_evaluation(problem, _ranked(study, candidates)[0], "selected")
+    d.analyze()  # the closed forms too
+    d.long_run(LONG_PERIODS)
+    return d
 
 
 def _design_row(e: Any) -> dict[str, Any]:
@@ -207,7 +245,8 @@ def certified_as(checks: list[dict[str, Any]], e: Any) -> bool | None:
 
 
 def _choose(study: Any, problem: Any, candidates: list, front: list | None = None,
-            sparse_best: Any = None) -> tuple[Any, Any, list[dict[str, Any]]]:
+            sparse_best: Any = None, prepared: Any = None
+            ) -> tuple[Any, Any, list[dict[str, Any]]]:
     """The selected design: the sparsest good design of the sparse refinement when there is
     one (``search.max_terms``); else, for a task with an equilibrium, the best-ranked
     candidate that the certificate passes on the real plant, preferring one without warnings
@@ -215,7 +254,8 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
     leaving the region), then its robustness; else the best-ranked.  The rest of ``front``
     backs the candidates up: when no refined design or pick passes (e.g. a refinement that
     sped up the task's states and left another one slow), the best certified design of the
-    front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified.  Returns
+    front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified.  ``prepared``
+    (:func:`prepare_orbit`) is the design handed over if it is the one selected.  Returns
     the design, its certificate and what the certificate said of each candidate tried
     (:func:`_check_row`)."""
     from ..builder import certificate_options
@@ -225,12 +265,10 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
     if not candidates:
         raise UserError(f"{study.path}: the search produced no design")
     eps = study.refine.eps_matching
-    ranked = sorted(candidates, key=lambda e: merit(e, eps))
-    if sparse_best is not None:  # the sparse one first; none with more terms than allowed
-        cap = study.search.max_terms
-        ranked = [sparse_best] + [e for e in ranked
-                                  if cap is None or e.objectives["complexity"] <= cap]
+    ranked = _ranked(study, candidates, sparse_best)
     if problem.task.x_star is None:
+        if prepared is not None and prepared.evaluation is ranked[0]:
+            return prepared, None, []  # its analysis done while the sparse refinement ran
         return Design.from_evaluation(problem, ranked[0], "selected"), None, []
     options = certificate_options(study)
     chosen, certificate, checks = None, None, []
