@@ -100,7 +100,8 @@ def _regulation(study: Study, plant: Plant) -> Task:
         plant, horizon=t.horizon, x0=dict(zip(names, t.x0_vector(names), strict=True)),
         x_star=t.x_star, position=t.position, region=t.region, domain=t.domain,
         learn_x0=t.learn_x0, final_states=tuple(t.final_states), where=_where(study, key),
-        region_where=_where(study, "task.region"), **t.weights)
+        region_where=_where(study, "task.region"), domain_where=_where(study, "task.domain"),
+        **t.weights)
 
 
 def _orbit(study: Study, plant: Plant) -> Task:

@@ -188,10 +188,12 @@ def _roa(problem: DesignProblem, x_star: np.ndarray, x0: np.ndarray) -> dict[str
 ROBUST_TOL = 0.1
 
 
-def _robustness(problem: DesignProblem, x0: np.ndarray, x_star: np.ndarray, T: float,
+def _robustness(problem: DesignProblem, vector: np.ndarray, x_star: np.ndarray, T: float,
                 rel: float) -> dict[str, Any]:
-    """The controller with the nominal model (the study's FMU parameters) on the FMU with
-    one parameter changed by ``+-rel`` (relative); parameters that do not enter the dynamics
+    """The controller of the design ``vector`` (loaded into ``problem`` here: the problem
+    may hold another design, e.g. the last one certified) with the nominal model (the
+    study's FMU parameters) on the FMU with one parameter changed by ``+-rel`` (relative);
+    parameters that do not enter the dynamics
     (e.g. start values: ``f + g u`` unchanged at 24 sampled states and inputs) are skipped.
     Runs with the native closed loop: the law is computed from the nominal instance, the
     state moves with the perturbed one."""
@@ -200,6 +202,7 @@ def _robustness(problem: DesignProblem, x0: np.ndarray, x_star: np.ndarray, T: f
     from .closed_loop import ClosedLoop
     from .fmu.instance import ModelExchangeInstance
 
+    x0 = problem.set_design(np.asarray(vector, dtype=float))
     plant, target, task = problem.plant, problem.target, problem.task
     out: dict[str, Any] = {"relative_change": rel, "horizon": T, "runs": {}, "skipped": [],
                            "tolerance": ROBUST_TOL}
@@ -333,7 +336,7 @@ def certify(problem: DesignProblem, vector: np.ndarray,
         R_d_min=R_min, matching=matching, dH_d_dt_max=float(roa["dH_d_dt_max"]),
         roa=roa, long_run=long_run)
     if opt.robustness > 0:
-        cert.add_robustness(_robustness(problem, x0, x_star, T, opt.robustness))
+        cert.add_robustness(_robustness(problem, vector, x_star, T, opt.robustness))
     return cert
 
 

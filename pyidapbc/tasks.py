@@ -141,7 +141,7 @@ class RegulationTask(Task):
                domain: Mapping[str, Bounds] | None = None,
                learn_x0: Mapping[str, Bounds] | None = None, where: str = "x_star",
                final_states: tuple[str, ...] = (), region_where: str = "region",
-               **weights: float) -> RegulationTask:
+               domain_where: str = "domain", **weights: float) -> RegulationTask:
         """A regulation task on ``plant``: ``x_star`` names some components of the
         equilibrium (the others are solved from ``g_perp f = 0``, see
         :func:`pyidapbc.equilibrium.assign_equilibrium`); the region defaults to a box
@@ -167,10 +167,18 @@ class RegulationTask(Task):
         eq = assign_equilibrium(plant, x_star, guess, box, where=where)
         final = Region.around(names, eq.x, x, domain, region)
         for n, v, a, b in zip(names, eq.x, final.lo, final.hi, strict=True):
-            if not a < v < b:
-                raise UserError(f"{region_where}.{n}: [{a:g}, {b:g}] does not contain x*: "
-                                f"{n} = {v:.6g} (H_d's strict minimum at x* is imposed and "
-                                "checked on the region: x* must lie inside it)")
+            if a < v < b:
+                continue
+            if (region is None or n not in region) and n in domain:  # the default region
+                d_lo, d_hi = domain[n]  # is clipped to the domain: it is the domain's bound
+                raise UserError(f"{domain_where}.{n}: [{d_lo:g}, {d_hi:g}] does not contain "
+                                f"x*: {n} = {v:.6g} (solved from {where.rsplit(': ', 1)[-1]}; "
+                                "H_d's strict "
+                                "minimum at x* is imposed and checked on the region inside "
+                                "the domain: x* must lie inside it)")
+            raise UserError(f"{region_where}.{n}: [{a:g}, {b:g}] does not contain x*: "
+                            f"{n} = {v:.6g} (H_d's strict minimum at x* is imposed and "
+                            "checked on the region: x* must lie inside it)")
         return cls(state_names=names, horizon=float(horizon), x0=tuple(x),
                    position=position or next(iter(x_star)),
                    region=final,

@@ -35,6 +35,15 @@ def test_a_region_that_misses_x_star_is_refused():
         ok = RegulationTask.create(plant, horizon=3.0, x0={"q": 0.5, "p": 0, "Q": 0},
                                    x_star={"q": 0.3}, region={"q": (0.25, 0.5)})
         assert ok.region.lo[0] == 0.25
+        # without task.region the default box is clipped to the domain: the domain is named
+        with pytest.raises(UserError, match=r"^study.toml: task.domain.Q: \[0, 0.5\] does not "
+                                            r"contain x\*: Q = 0.632456 \(solved from "
+                                            r"task.q_star;"):
+            RegulationTask.create(plant, horizon=3.0, x0={"q": 0.5, "p": 0, "Q": 0},
+                                  x_star={"q": 0.3}, domain={"Q": (0.0, 0.5)},
+                                  where="study.toml: task.q_star",
+                                  region_where="study.toml: task.region",
+                                  domain_where="study.toml: task.domain")
 
 
 def test_excursion_names_the_states_that_leave_the_box():
@@ -142,8 +151,7 @@ def test_robustness_varies_a_parameter_that_cancels_at_one_input(boost):
 
     _, problem = boost
     v = problem.seed_vectors(1, np.random.default_rng(0))[0]
-    x0 = problem.set_design(v)
-    rob = _robustness(problem, x0, np.asarray(problem.task.x_star), 10.0, 0.1)
+    rob = _robustness(problem, v, np.asarray(problem.task.x_star), 10.0, 0.1)
     assert rob["skipped"] == ["phi_start"]
     assert {"L-10%", "L+10%", "E+10%", "C-10%", "R+10%"} <= set(rob["runs"])
     assert rob["tolerance"] == ROBUST_TOL
@@ -217,3 +225,22 @@ def test_the_report_names_every_candidate_the_certificate_rejected(tmp_path):
     assert "closure" not in designs and "—" not in designs
     assert "| best task (refined) | 24 | 5.012 |" in designs
     assert designs.rstrip().endswith("**NOT CERTIFIED** (not selected) |")
+
+
+def test_the_robustness_runs_are_those_of_the_selected_design(boost):
+    """The selection certifies several candidates and keeps the first; the robustness runs
+    must be of that design, not of the last one certified (which the problem still held)."""
+    from pyidapbc.certificate import _robustness
+    from pyidapbc.study.selection import _choose
+
+    study, problem = boost
+    assert study.certificate.robustness > 0
+    seeds = [problem.evaluate(v) for v in problem.seed_vectors(8, np.random.default_rng(1))]
+    candidates = [e for e in seeds if e.feasible]
+    chosen, cert, checks = _choose(study, problem, candidates)
+    picked = [k for k, c in enumerate(checks) if c["selected"]]
+    assert picked and picked[0] < len(checks) - 1, checks  # another was certified after it
+    again = _robustness(problem, chosen.vector_unclipped(), np.asarray(problem.task.x_star),
+                        study.certificate.long_run * problem.task.horizon,
+                        study.certificate.robustness)
+    assert cert.robustness["runs"] == again["runs"]

@@ -65,10 +65,15 @@ def _certificate(results: Results) -> list[str]:
     lines += _table(rows, ("check", "value"))
     if rob.get("runs"):
         lines += ["<details><summary>robustness runs</summary>", ""]
+        failed = set(rob.get("failed") or [])
         lines += _table([(k, v.get("status"), _fmt(v.get("final_error"), ".3g"),
-                          _fmt(v.get("final_position_error"), ".3g"))
+                          _fmt(v.get("final_position_error"), ".3g"),
+                          _fmt(v.get("relative_error"), ".3g"),
+                          "**no**" if k in failed else "yes")
                          for k, v in rob["runs"].items()],
-                        ("plant", "status", "final state error", "final position error"))
+                        ("plant", "status", "final state error", "final position error",
+                         "\\|(x - x*) / region width\\| (the criterion)",
+                         f"within {100 * (rob.get('tolerance') or 0.1):g} %"))
         lines += ["</details>", ""]
     return lines + _candidates(results)
 

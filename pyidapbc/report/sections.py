@@ -39,6 +39,8 @@ def _settings(results: Results) -> list[str]:
         ("x(0)", _dict_text(task.get("x0", {}))),
         ("learned x(0)", _dict_text(task.get("learn_x0", {}))),
         ("domain", _dict_text(task.get("domain", {}))),
+        ("region (matching, certificate)",
+         _region_text(results.summary.get("region") or {}, task.get("region"))),
         ("cost weights", _dict_text(weights)),
         ("dictionary", f"{dic.get('family')}"
                        + (f", degree {dic['degree']}" if "degree" in dic else "")
@@ -67,6 +69,15 @@ def _settings(results: Results) -> list[str]:
             f"{_fmt(ident['tolerance'], 'g')}), valid at the FMU parameters "
             f"{_dict_text(ident['parameters'])} only")))
     return ["## Study settings", "", *_table(rows, ("setting", "value"))]
+
+
+def _region_text(region: dict[str, Any], given: Any) -> str:
+    """The region where matching is imposed and the certificate checks, and whether the
+    study gave it (``task.region``) or it is the default box around x0 and x*."""
+    text = ", ".join(f"{k} = [{_fmt(lo, '.4g')}, {_fmt(hi, '.4g')}]"
+                     for k, (lo, hi) in region.items()) or "—"
+    return text + ("" if given else " (the default box around the task's points; set "
+                   "task.region for another)") if region else text
 
 
 def _closed_forms(results: Results, design: Shown) -> list[str]:

@@ -21,6 +21,7 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
+import tempfile
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -33,7 +34,7 @@ import numpy as np
 
 from ..env import tune_gc
 from ..errors import UserError
-from ..scratch import scratch_dir
+from ..scratch import scratch_dir, sweep
 from .problem import DesignProblem, Evaluation
 
 if TYPE_CHECKING:
@@ -205,11 +206,15 @@ class Evaluator:
         if self._pool is not None:
             pool, self._pool = self._pool, None
             idle = not any(not f.done() for f in self._futures)
+            killed = False
             if abort or idle:
                 for proc in list((getattr(pool, "_processes", None) or {}).values()):
                     if proc.is_alive():
                         proc.kill()
+                        killed = True
             pool.shutdown(wait=True, cancel_futures=True)
+            if killed:  # what a killed worker had under way (e.g. reading its Modelica twin)
+                sweep(Path(tempfile.gettempdir()))
         if self._scratch is not None:
             self._scratch.close()
             self._scratch = None

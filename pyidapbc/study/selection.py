@@ -149,11 +149,13 @@ class SparseJob:
         if r is None:
             log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
             return None, seconds
+        orbit = self.th.rho_max is not None or self.th.closure_max is not None
         for e in r.path:
-            log.info("sparse: %d terms, task %.4g, matching %.3g, rho %.4g, closure %.3g%s",
+            stability = (f", rho {e.metrics.get('rho', math.nan):.4g}, closure "
+                         f"{e.metrics.get('closure', math.nan):.3g}") if orbit else ""
+            log.info("sparse: %d terms, task %.4g, matching %.3g%s%s",
                      e.objectives["complexity"], e.objectives["task"],
-                     e.objectives["matching"], e.metrics.get("rho", float("nan")),
-                     e.metrics.get("closure", float("nan")),
+                     e.objectives["matching"], stability,
                      " (good)" if self.th.meets(e) else "")
         return r, seconds
 
@@ -312,8 +314,8 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
     if study.certificate.robustness > 0 and certificate is not None:
         from ..certificate import _robustness
 
-        certificate.add_robustness(_robustness(
-            problem, chosen.x0, problem.task.x_star,
+        certificate.add_robustness(_robustness(  # of the chosen design, not the last tried
+            problem, chosen.vector_unclipped(), problem.task.x_star,
             study.certificate.long_run * problem.task.horizon, study.certificate.robustness))
     return chosen, certificate, checks
 
