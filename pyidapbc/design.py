@@ -233,6 +233,11 @@ class Design:
             self._cache[key] = certify(self.problem, self.vector_unclipped(), options)
         return self._cache[key]
 
+    def adopt_certificate(self, options: Any, certificate: Any) -> None:
+        """Keep ``certificate``: :meth:`certify` with ``options`` computed elsewhere (on this
+        design's copy in an evaluation worker)."""
+        self._cache[f"certificate{id(options) if options is not None else ''}"] = certificate
+
     def vector_unclipped(self) -> FloatArray:
         """The decision vector without clipping (for analyses of the exact design)."""
         learned = self.x0[self.problem._learn_idx]

@@ -181,6 +181,24 @@ def test_background_refinement_and_exports_give_the_serial_results(tmp_path):
             {k: v for k, v in y.items() if k != "seconds"}
 
 
+def test_candidates_certified_in_workers_give_the_serial_certificate(tmp_path):
+    """With workers, the next candidates are certified in them while this process certifies
+    one: the same verdicts, the same certificate and the same selected design as a serial
+    run."""
+    study = small_study(tmp_path, generations=2, refine=True)
+    a, b = tmp_path / "serial", tmp_path / "parallel"
+    pa = cli(str(study), "--quick", "--out", str(a), "--workers", "1")
+    pb = cli(str(study), "--quick", "--out", str(b), "--workers", "2")
+    assert pa.returncode == 0 and pb.returncode == 0, pa.stderr + pb.stderr
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert len(sa["certification"]) >= 2, sa["certification"]  # more than one was tried
+    assert sa["certification"] == sb["certification"]
+    assert sa["certificate"] == sb["certificate"]
+    for s in (sa, sb):
+        s["selected"]["metrics"].pop("wall")  # seconds
+    assert sa["selected"] == sb["selected"]
+
+
 def _generation(out: Path) -> int:
     """The generation of the run's checkpoint: in the staging folder while the run is under
     way or interrupted, in the folder once it has finished."""

@@ -258,7 +258,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             t0 = time.perf_counter()
             best = sparse.best if sparse is not None else None
             selected, certificate, checks = _choose(study, problem, candidates, front, best,
-                                                    prepared)
+                                                    prepared, evaluator)
             phases["certificate"] = {"seconds": time.perf_counter() - t0}
             # the controller FMU, SSP and closed forms (and an orbit's long co-simulation
             # runs) in a worker while this process analyses the design and draws figures

@@ -246,8 +246,15 @@ def certified_as(checks: list[dict[str, Any]], e: Any) -> bool | None:
     return None
 
 
+def _certify(problem: Any, portable: dict[str, Any], options: Any) -> Any:
+    """The certificate of a design (:meth:`Design.portable`) on a worker's problem."""
+    from ..design import Design
+
+    return Design.in_problem(problem, portable).certify(options)
+
+
 def _choose(study: Any, problem: Any, candidates: list, front: list | None = None,
-            sparse_best: Any = None, prepared: Any = None
+            sparse_best: Any = None, prepared: Any = None, evaluator: Any = None
             ) -> tuple[Any, Any, list[dict[str, Any]]]:
     """The selected design: the sparsest good design of the sparse refinement when there is
     one (``search.max_terms``); else, for a task with an equilibrium, the best-ranked
@@ -257,7 +264,8 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
     backs the candidates up: when no refined design or pick passes (e.g. a refinement that
     sped up the task's states and left another one slow), the best certified design of the
     front is selected; at most ``MAX_CERTIFIED`` distinct designs are certified.  ``prepared``
-    (:func:`prepare_orbit`) is the design handed over if it is the one selected.  Returns
+    (:func:`prepare_orbit`) is the design handed over if it is the one selected; with
+    ``evaluator``'s workers the next candidates are certified in them meanwhile.  Returns
     the design, its certificate and what the certificate said of each candidate tried
     (:func:`_check_row`)."""
     from ..builder import certificate_options
@@ -274,23 +282,33 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
         return Design.from_evaluation(problem, ranked[0], "selected"), None, []
     options = certificate_options(study)
     chosen, certificate, checks = None, None, []
-    tried: set[tuple[str, int]] = set()
     backup = sorted((e for e in front or [] if not any(e is c for c in candidates)),
                     key=lambda e: merit(e, eps))
     n_ranked = len(ranked)
+    tries: list[tuple[int, Any]] = []  # (position, candidate) in the order they are tried
+    seen: set[tuple[str, int]] = set()
     for k, e in enumerate(ranked + backup):
-        if not e.feasible:
-            continue
-        if chosen is not None and k >= n_ranked:
-            break  # a certified candidate with warnings beats the (worse) rest of the front
         # the same design refined from several picks fails alike: certify it once
         key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
-        if key in tried:
+        if not e.feasible or key in seen:
             continue
-        if len(tried) == MAX_CERTIFIED:
+        if len(seen) == MAX_CERTIFIED:
             break
-        tried.add(key)
+        seen.add(key)
+        tries.append((k, e))
+    # with workers, the next candidates are certified in them while this one is here
+    ahead = evaluator.workers if evaluator is not None and evaluator.processes else 0
+    jobs: dict[int, Any] = {}
+    for i, (k, e) in enumerate(tries):
+        if chosen is not None and k >= n_ranked:
+            break  # a certified candidate with warnings beats the (worse) rest of the front
+        for j in range(i + 1, min(i + 1 + ahead, len(tries))):
+            if j not in jobs:
+                jobs[j] = evaluator.submit(_certify, Design.from_evaluation(
+                    problem, tries[j][1], "selected").portable(), options)
         d = Design.from_evaluation(problem, e, "selected")
+        if i in jobs:
+            d.adopt_certificate(options, jobs.pop(i).get())
         cert = d.certify(options)
         checks.append(_check_row(e, cert))
         if not cert.certified:
