@@ -298,3 +298,43 @@ def test_dask_cluster_gives_the_serial_result(tmp_path):
         proc = cli(str(study), "--out", str(out), "--dask", cluster.scheduler_address)
         assert proc.returncode == 0, proc.stderr
     assert (out / "pareto.csv").read_text() == (serial / "pareto.csv").read_text()
+
+
+def test_prepared_exports_are_moved_into_export_or_discarded(tmp_path, monkeypatch):
+    """The exports of the design prepared while the sparse refinement ran are made in a
+    folder of their own: moved into ``export`` when that design is selected (replacing
+    nothing else), removed when another one is."""
+    from pyidapbc.study import post
+    from pyidapbc.study.selection import PREPARED_EXPORT
+
+    def controller(problem, portable, export):
+        export.mkdir(parents=True, exist_ok=True)
+        (export / "closed_loop.ssp").write_text(portable["label"])
+        return str(export / "closed_loop.ssp"), 0.0
+
+    def forms(problem, portable, export):
+        export.mkdir(parents=True, exist_ok=True)
+        (export / "design.py").write_text(portable["label"])
+        return 0.0
+
+    monkeypatch.setattr(post, "_controller", controller)
+    monkeypatch.setattr(post, "_closed_form_files", forms)
+
+    class Selected:
+        problem = None
+
+        def __init__(self, label):
+            self.label = label
+
+        def portable(self):
+            return {"label": self.label}
+
+    kept = post.start_exports(None, Selected("prepared"), tmp_path / PREPARED_EXPORT)
+    assert kept.controller.get()[0].endswith("closed_loop.ssp") and kept.forms.get() == 0.0
+    kept.commit(tmp_path / "export")
+    assert (tmp_path / "export" / "design.py").read_text() == "prepared"
+    assert not (tmp_path / PREPARED_EXPORT).exists() and kept.export == tmp_path / "export"
+    other = post.start_exports(None, Selected("not selected"), tmp_path / PREPARED_EXPORT)
+    other.discard()
+    assert not (tmp_path / PREPARED_EXPORT).exists()
+    assert (tmp_path / "export" / "closed_loop.ssp").read_text() == "prepared"

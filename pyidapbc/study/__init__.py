@@ -230,7 +230,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             _enter("refinement")
             # with workers, the picks are refined in one while the sparse refinement ends
             finish = _start_refine(study, evaluator, front, background=do_sparse)
-            sparse = prepared = None
+            sparse = prepared = prepared_exports = None
 
             def end_sparse() -> Any:
                 assert finish_sparse is not None
@@ -251,7 +251,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 if finish_sparse.running() and problem.task.kind == "orbit":
                     log.info("while the sparse refinement runs: the analysis of the "
                              "best-ranked candidate")
-                    prepared = prepare_orbit(study, problem, candidates)
+                    prepared, prepared_exports = prepare_orbit(study, problem, candidates,
+                                                               evaluator, out)
                 sparse = end_sparse()
             phases["refine_and_sparse"] = {"seconds": time.perf_counter() - t_refine}
             _enter("certification")
@@ -265,7 +266,11 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             t0 = time.perf_counter()
             selected.closed_forms()  # once: the analysis, summary and exports share them
             phases["closed_forms"] = {"seconds": time.perf_counter() - t0}
-            exports = start_exports(evaluator, selected, out / "export")
+            if prepared_exports is not None and selected is prepared:
+                exports = prepared_exports  # under way since the sparse refinement ran
+                prepared_exports = None
+            else:
+                exports = start_exports(evaluator, selected, out / "export")
             extra: dict[str, Any] = {
                 "search": {"generations": result.generations, "evaluations": result.evaluations,
                            "failures": result.failures, "seconds": t_search,
@@ -317,6 +322,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
             _figures_report_export(out, selected, folder.out if folder is not None else out,
                                    phases, study.output.figures, exports,
                                    study.output.long_run_steps)
+            if prepared_exports is not None:  # of a design not selected
+                prepared_exports.discard()
             phases["total"] = {"seconds": time.perf_counter() - t_start}
             _write_phases(out, phases)
             if folder is not None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -101,6 +102,25 @@ class Exports:
         else:
             self._runs = _Later(lambda _: start(), self.selected.problem, ())
 
+    def commit(self, final: Path) -> None:
+        """Move the files to ``final`` (the results folder's ``export``) when they were
+        made elsewhere (:func:`pyidapbc.study.selection.prepare_orbit`); call once every job
+        has ended (they write into ``self.export``)."""
+        if self.export != final:
+            if final.exists():
+                shutil.rmtree(final)
+            self.export.rename(final)
+            self.export = final
+
+    def discard(self) -> None:
+        """Wait for the jobs (their results unused) and remove their files."""
+        for job in (self.controller, self.forms):
+            try:
+                job.get()
+            except Exception:  # noqa: BLE001 - discarded anyway
+                pass
+        shutil.rmtree(self.export, ignore_errors=True)
+
     def long_runs(self) -> tuple[str, list[dict[str, Any]]]:
         """The SSP's path and the results of the long runs (waits for them)."""
         ssp, jobs = self._runs.result() if self.background else self._runs.get()
@@ -178,18 +198,23 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
         seconds = exports.forms.get()
         if ssp is not None:
             seconds += exports.controller.get()[1]
-            log.info("controller FMU and SSP in %s", final / Path(ssp).parent.name)
+            log.info("controller FMU and SSP in %s", final / "export")
         phases["exports"] = {"seconds": seconds}
     except Exception as exc:  # noqa: BLE001 - the export is a convenience on top of the results
         log.warning("closed-form exports not written: %s", exc)
     if exports.background:
         phases["exports_waited"] = {"seconds": time.perf_counter() - t0}
+    if runs:
+        phases["long_cosim"] = {"seconds": sum(r["seconds"] for r in runs)}
+        (exports.export / "long_run.json").write_text(json.dumps(
+            {"fmu_loop": fmu_loop, "cosim": runs}, indent=1, allow_nan=False) + "\n",
+            encoding="utf-8")
+    try:
+        exports.commit(out / "export")
+    except OSError as exc:
+        log.warning("exports not moved into %s: %s", out / "export", exc)
     if not runs:
         return
-    phases["long_cosim"] = {"seconds": sum(r["seconds"] for r in runs)}
-    (out / "export" / "long_run.json").write_text(json.dumps(
-        {"fmu_loop": fmu_loop, "cosim": runs}, indent=1, allow_nan=False) + "\n",
-        encoding="utf-8")
     for r in runs:
         log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in %s at "
                  "h = %g (%.1fs)", LONG_PERIODS, r["final"] or math.nan,

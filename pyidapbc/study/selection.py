@@ -7,6 +7,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import UserError
@@ -181,18 +182,28 @@ def _ranked(study: Any, candidates: list, sparse_best: Any = None) -> list:
     return ranked
 
 
-def prepare_orbit(study: Any, problem: Any, candidates: list) -> Any:
+#: where the exports of the prepared design are made (moved to ``export`` if it is selected)
+PREPARED_EXPORT = ".export-prepared"
+
+
+def prepare_orbit(study: Any, problem: Any, candidates: list, evaluator: Any,
+                  out: Path) -> tuple[Any, Any]:
     """The design the selection hands over when the sparse refinement finds no good one
     (the best-ranked candidate), with its closed forms, stability analysis and long run
-    computed now: while the sparse refinement still runs in a worker, this process would
-    only wait.  :func:`_choose` takes it when it selects that design (else it is unused)."""
+    computed now and its exports started in the free workers (into ``out /``
+    :data:`PREPARED_EXPORT`): while the sparse refinement still runs in a worker, this
+    process would only wait.  :func:`_choose` takes the design when it selects it (the
+    exports are then moved into ``export``; else discarded).  Returns the design and its
+    :class:`pyidapbc.study.post.Exports`."""
     from ..design import Design
-    from .post import LONG_PERIODS
+    from .post import LONG_PERIODS, start_exports
 
     d = Design.from_evaluation(problem, _ranked(study, candidates)[0], "selected")
-    d.analyze()  # the closed forms too
+    d.closed_forms()
+    exports = start_exports(evaluator, d, out / PREPARED_EXPORT)
+    d.analyze()
     d.long_run(LONG_PERIODS)
-    return d
+    return d, exports
 
 
 def _design_row(e: Any) -> dict[str, Any]:
