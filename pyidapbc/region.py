@@ -3,6 +3,7 @@ matching condition is imposed, the plant is identified and the certificate is ch
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -50,11 +51,8 @@ class Region:
 
     def sample(self, n: int, seed: int = 0) -> FloatArray:
         """``n`` scrambled Sobol points of the box (deterministic for a seed)."""
-        from scipy.stats import qmc
-
-        d = len(self.names)
         m = max(0, int(np.ceil(np.log2(max(n, 1)))))
-        pts = qmc.Sobol(d, scramble=True, seed=seed).random_base2(m)[:n]
+        pts = sobol_points(len(self.names), m, seed)[:n]
         return self.lower + pts * self.width
 
     def boundary_sample(self, n_per_face: int, seed: int = 0) -> FloatArray:
@@ -93,3 +91,34 @@ class Region:
             lo.append(float(a))
             hi.append(float(b))
         return cls(tuple(names), tuple(lo), tuple(hi))
+
+
+def sobol_points(d: int, m: int, seed: int) -> FloatArray:
+    """``2^m`` scrambled Sobol points of the unit cube in ``d`` dimensions
+    (``scipy.stats.qmc.Sobol``), kept in the cache folder per scipy version: importing
+    ``scipy.stats`` parses every distribution's docstring (0.5 s of each study's start-up);
+    a cached file is read instead (``numpy.load`` without pickles)."""
+    import scipy
+
+    from .env import cache_dir
+
+    path = cache_dir() / "sobol" / f"sobol-{scipy.__version__}-{d}-{m}-{seed}.npy"
+    try:
+        pts = np.load(path, allow_pickle=False)
+        if pts.shape == (2 ** m, d) and pts.dtype == np.float64:
+            return pts
+    except (OSError, ValueError):
+        pass
+    from scipy.stats import qmc
+
+    pts = qmc.Sobol(d, scramble=True, seed=seed).random_base2(m)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as fh:
+            np.save(fh, pts, allow_pickle=False)
+        os.replace(tmp, path)  # atomic: parallel processes may race here
+    except OSError:
+        pass  # a read-only cache: computed again next time
+    return pts
+

@@ -244,3 +244,24 @@ def test_the_robustness_runs_are_those_of_the_selected_design(boost):
                         study.certificate.long_run * problem.task.horizon,
                         study.certificate.robustness)
     assert cert.robustness["runs"] == again["runs"]
+
+
+def test_sobol_points_come_from_the_cache_and_equal_scipys(tmp_path, monkeypatch):
+    """The region's Sobol points are read from the cache folder after the first time (no
+    scipy.stats import at start-up); the same numbers as scipy's, and a damaged or
+    mis-shaped file is computed again."""
+    from scipy.stats import qmc
+
+    from pyidapbc.region import sobol_points
+
+    monkeypatch.setenv("PYIDAPBC_CACHE", str(tmp_path))
+    ref = qmc.Sobol(3, scramble=True, seed=7).random_base2(6)
+    first = sobol_points(3, 6, 7)
+    files = list((tmp_path / "sobol").glob("*.npy"))
+    assert np.array_equal(first, ref) and len(files) == 1
+    assert np.array_equal(sobol_points(3, 6, 7), ref)
+    files[0].write_bytes(b"not an npy file")
+    assert np.array_equal(sobol_points(3, 6, 7), ref)
+    np.save(files[0], np.zeros((3, 3)))
+    assert np.array_equal(sobol_points(3, 6, 7), ref)
+    assert np.load(files[0]).shape == (64, 3)  # rewritten
