@@ -45,7 +45,7 @@ TOLERANCE = 1e-10
 
 
 def inequalities(problem: DesignProblem, act: NDArray[np.intp], theta: FloatArray,
-                 margin: float | None, damp: tuple[FloatArray, FloatArray] | None
+                 margin: float | None, damp: FloatArray | None
                  ) -> tuple[list[float], list[FloatArray]]:
     """Values (``>= 0`` when met) and gradients in the active coefficients ``act`` of
     ``theta``: ``|theta| <= bound``; with ``margin``, ``lam_min >= margin |lam_max|`` of
@@ -75,24 +75,21 @@ def inequalities(problem: DesignProblem, act: NDArray[np.intp], theta: FloatArra
         vals.append(value)
         grads.append(g)
     if damp is not None:
-        dv, dg = damping_inequalities(problem, act, theta, damp[0], damp[1], DAMPING_FLOOR)
+        dv, dg = damping_inequalities(problem, act, theta, damp, DAMPING_FLOOR)
         vals += dv
         grads += dg
     return vals, grads
 
 
-def damping_rows(problem: DesignProblem, added: tuple[FloatArray, FloatArray] | None = None
-                 ) -> tuple[FloatArray, FloatArray]:
-    """``(Phi, dPhi)`` of the points carrying ``R_d >= 0`` in a pass: the whole sample for a
-    diagonal ``R_d`` (linear constraints), else the inner problem's damping points; then the
-    ``added`` points (:class:`DampingCheck`)."""
+def damping_rows(problem: DesignProblem, added: FloatArray | None = None) -> FloatArray:
+    """The features ``Phi`` of the points carrying ``R_d >= 0`` in a pass: the whole
+    sample for a diagonal ``R_d`` (linear constraints), else the inner problem's damping
+    points; then the ``added`` points (:class:`DampingCheck`)."""
     S = problem.sample
     opt = problem.inner_options
     rows = np.arange(S.N) if problem.structure.R_d_form == "diagonal" or opt is None else \
         _damping_rows(problem.target, S, opt.damping_points)
-    if added is None:
-        return S.Phi[rows], S.dPhi[rows]
-    return np.vstack([S.Phi[rows], added[0]]), np.vstack([S.dPhi[rows], added[1]])
+    return S.Phi[rows] if added is None else np.vstack([S.Phi[rows], added])
 
 
 def imposes_damping(problem: DesignProblem) -> bool:
@@ -116,9 +113,7 @@ class DampingCheck:
                                   dtype=float))
         parts.append(region.boundary_sample(16, seed=seed + 1))
         self.X = np.vstack(parts)
-        lib = problem.library
-        self.Phi = lib._evaluate(self.X)
-        self.dPhi = lib._gradient(self.X)
+        self.Phi = problem.library._evaluate(self.X)
         self.problem = problem
 
     def R_d_min(self, theta: FloatArray, masks: NDArray[np.bool_]) -> FloatArray:
@@ -127,7 +122,7 @@ class DampingCheck:
         saved = tgt.theta.copy(), tgt.masks.copy()
         try:
             tgt.theta, tgt.masks = theta, masks
-            R = tgt.evaluate_features(self.Phi, self.dPhi).R_d
+            R = tgt.R_d_features(self.Phi)
         finally:
             tgt.theta, tgt.masks = saved
         return np.asarray(np.linalg.eigvalsh(R)[:, 0], dtype=float)
@@ -142,12 +137,11 @@ class DampingCheck:
 
 
 def damping_inequalities(problem: DesignProblem, act: NDArray[np.intp], theta: FloatArray,
-                         Phi: FloatArray, dPhi: FloatArray, floor: float
-                         ) -> tuple[list[float], list[FloatArray]]:
-    """``R_d(x) - floor >= 0`` at the feature rows ``Phi`` (``(N, T)``; ``dPhi`` ``(N, T, n)``)
-    and the gradients in the active coefficients ``act`` of ``theta``: per diagonal entry
-    and point for a diagonal ``R_d`` (linear), else the smallest eigenvalue per point (its
-    eigenvector formula)."""
+                         Phi: FloatArray, floor: float) -> tuple[list[float], list[FloatArray]]:
+    """``R_d(x) - floor >= 0`` at the feature rows ``Phi`` (``(N, T)``) and the gradients
+    in the active coefficients ``act`` of ``theta``: per diagonal entry and point for a
+    diagonal ``R_d`` (linear), else the smallest eigenvalue per point (its eigenvector
+    formula)."""
     tgt = problem.target
     T = tgt.n_terms
     nJ = len(tgt.J_d_entries)
@@ -170,7 +164,7 @@ def damping_inequalities(problem: DesignProblem, act: NDArray[np.intp], theta: F
                 grads.append(g)
         return vals, grads
     tgt.theta = theta
-    R = tgt.evaluate_features(Phi, dPhi).R_d
+    R = tgt.R_d_features(Phi)
     for s_i, Rs in enumerate(R):
         lam, V = np.linalg.eigh(Rs)
         v = V[:, 0]

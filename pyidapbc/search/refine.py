@@ -101,7 +101,7 @@ class _Pass:
     def __init__(self, problem: DesignProblem, v0: np.ndarray, config: Any,
                  progress: Progress | None, label: str, rho_max: float | None = None,
                  max_iter: int | None = None, closure_max: float | None = None,
-                 added: tuple[FloatArray, FloatArray] | None = None,
+                 added: FloatArray | None = None,
                  check: DampingCheck | None = None) -> None:
         self.problem, self.config, self.progress, self.label = problem, config, progress, label
         self.rho_max, self.closure_max = rho_max, closure_max
@@ -399,7 +399,7 @@ def _pass(evaluator: Evaluator, v0: np.ndarray, config: Any,
     problem = evaluator.local
     n_active = int(np.count_nonzero(problem.genome.decode(v0)[1]))
     rho = rho_max if n_active <= RHO_MAX_ACTIVE else None
-    added: tuple[FloatArray, FloatArray] | None = None
+    added: FloatArray | None = None  # features of the points added to the constraints
     iterations = simulations = 0
     check = DampingCheck(problem) if imposes_damping(problem) else None
     for _ in range(ROUNDS):  # R_d >= 0 on the region: the worst points added, again
@@ -415,8 +415,7 @@ def _pass(evaluator: Evaluator, v0: np.ndarray, config: Any,
             break
         log.debug("refine %s: R_d < 0 at %d points of the region (min %.3g): added", label,
                   worst.size, float(check.R_d_min(run.last, run.masks)[worst[0]]))
-        added = (check.Phi[worst], check.dPhi[worst]) if added is None else \
-            (np.vstack([added[0], check.Phi[worst]]), np.vstack([added[1], check.dPhi[worst]]))
+        added = check.Phi[worst] if added is None else np.vstack([added, check.Phi[worst]])
     genome = problem.genome
     v = genome.encode(theta, run.masks, learned)
     # judged like every design: one more run (and the monodromy when stability counts)

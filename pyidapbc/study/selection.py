@@ -241,6 +241,16 @@ def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: 
     return out
 
 
+def _key(task: float, n_terms: int) -> tuple[str, int]:
+    """What identifies a candidate for the certificate: the same design refined from several
+    picks (equal J_task to 6 digits and terms) is certified once."""
+    return f"{task:.6g}", int(n_terms)
+
+
+def _key_of(e: Any) -> tuple[str, int]:
+    return _key(e.objectives["task"], e.objectives["complexity"])
+
+
 def _check_row(e: Any, cert: Any) -> dict[str, Any]:
     """What the certificate said of candidate ``e`` (``summary.json`` ``certification``)."""
     return {"task": float(e.objectives["task"]), "n_terms": int(e.objectives["complexity"]),
@@ -250,9 +260,8 @@ def _check_row(e: Any, cert: Any) -> dict[str, Any]:
 
 def certified_as(checks: list[dict[str, Any]], e: Any) -> bool | None:
     """Whether the certificate passed design ``e`` among ``checks`` (None: not checked)."""
-    key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
     for c in checks:
-        if (f"{c['task']:.6g}", c["n_terms"]) == key:
+        if _key(c["task"], c["n_terms"]) == _key_of(e):
             return c["certified"]
     return None
 
@@ -299,8 +308,7 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
     tries: list[tuple[int, Any]] = []  # (position, candidate) in the order they are tried
     seen: set[tuple[str, int]] = set()
     for k, e in enumerate(ranked + backup):
-        # the same design refined from several picks fails alike: certify it once
-        key = (f"{e.objectives['task']:.6g}", int(e.objectives["complexity"]))
+        key = _key_of(e)  # the same design refined from several picks: certified once
         if not e.feasible or key in seen:
             continue
         if len(seen) == MAX_CERTIFIED:
@@ -338,8 +346,7 @@ def _choose(study: Any, problem: Any, candidates: list, front: list | None = Non
         if certified_as(checks, ranked[0]) is None:
             checks.append(pick)
     for c in checks:
-        c["selected"] = c is pick or (c["task"], c["n_terms"]) == (pick["task"],
-                                                                    pick["n_terms"])
+        c["selected"] = _key(c["task"], c["n_terms"]) == _key(pick["task"], pick["n_terms"])
     if study.certificate.robustness > 0 and certificate is not None:
         from ..certificate import _robustness
 

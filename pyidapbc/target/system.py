@@ -231,7 +231,11 @@ class TargetSystem:
 
     def R_d(self, X: ArrayLike) -> FloatArray:
         """Symmetric damping matrix R_d(X), shape (N, n, n)  [eq. rd]."""
-        return self._assemble_R(self._split(self.library.evaluate(X))[2])
+        return self.R_d_features(self.library.evaluate(X))
+
+    def R_d_features(self, Phi: FloatArray) -> FloatArray:
+        """:meth:`R_d` from precomputed features ``Phi`` (N, T)."""
+        return self._assemble_R(self._split(Phi)[2])
 
     def f_d(self, X: ArrayLike) -> FloatArray:
         """Target vector field (J_d - R_d) dH_d/dx, shape (N, n)  [eq. pHdes]."""
