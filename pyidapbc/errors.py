@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import wraps
 from typing import Any
 
@@ -62,16 +64,56 @@ class Interrupted(BaseException):
         return 128 + self.signum
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# the signal whose Interrupted is under way: a library that swallows the exception (pydantic
+# turns any exception of a callable discriminator into a warning) cannot lose the signal,
+# check_interrupted raises it again
+_RAISED: list[int] = []
+
+
 def _raise_interrupted(signum: int, frame: object) -> None:
+    if not _RAISED:
+        _RAISED.append(signum)
     raise Interrupted(signum)
+
+
+def check_interrupted() -> None:
+    """Raise :class:`Interrupted` again if a signal's was swallowed on its way up (called
+    where a long run reports: phases, progress)."""
+    if _RAISED:
+        raise Interrupted(_RAISED[0])
 
 
 def install_signal_handlers() -> dict[int, Any]:
     """SIGINT and SIGTERM raise :class:`Interrupted`; returns the previous handlers."""
+    _RAISED.clear()
     previous: dict[int, Any] = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in STOP_SIGNALS:
         previous[sig] = signal.signal(sig, _raise_interrupted)
     return previous
+
+
+@contextmanager
+def deferred_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM wait until the block is done, then take effect (their handlers run
+    then).  Both are blocked in this thread (child processes started here inherit the mask)
+    and, in the main thread, recorded by a handler for the time of the block: a signal sent
+    to the process reaches any thread that does not block it (OpenBLAS', say), and Python
+    runs its handler in the main thread, at once."""
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_SIGNALS))
+    received: list[int] = []
+    previous: dict[int, Any] = {}
+    try:
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                previous[sig] = signal.signal(sig, lambda signum, _: received.append(signum))
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # pending ones arrive here
+    if received:
+        signal.raise_signal(received[0])
 
 
 def one_line(text: object) -> str:
@@ -133,6 +175,7 @@ def cli_main(func: Callable[..., int | None]) -> Callable[..., int]:
                   file=sys.stderr)
             return 70
         finally:
+            _RAISED.clear()
             for sig, handler in previous.items():
                 if handler is not None:
                     signal.signal(sig, handler)

@@ -22,13 +22,12 @@ import hashlib
 import json
 import os
 import shutil
-import signal
 import socket
 import time
 from pathlib import Path
 from typing import IO, Any
 
-from .errors import UserError
+from .errors import UserError, deferred_signals
 
 STAGING = ".staging"
 LOCK = ".lock"
@@ -196,9 +195,7 @@ class RunFolder:
         """Move the staged run into the results folder; the manifest comes last, so an
         interruption at any point leaves a folder that readers refuse, never a mix.
         SIGINT and SIGTERM are held back until the move is done."""
-        blocked = {signal.SIGINT, signal.SIGTERM}
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
-        try:
+        with deferred_signals():
             manifest = self.out / MANIFEST
             if manifest.exists():
                 manifest.unlink()
@@ -217,8 +214,6 @@ class RunFolder:
                 os.replace(self.staging / MANIFEST, manifest)
             shutil.rmtree(self.staging, ignore_errors=True)
             _fsync_dir(self.out)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def is_results_folder(folder: Path) -> bool:

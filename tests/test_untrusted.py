@@ -658,3 +658,141 @@ def test_a_signal_right_after_the_scratch_folder_is_made_leaves_nothing(tmp_path
         signal.signal(signal.SIGTERM, old)
         done.set()
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("raises", [False, True])
+def test_a_ctrl_c_while_the_workers_start_is_not_lost(monkeypatch, raises):
+    """A Ctrl-C while the evaluation workers are spawned is raised once they exist (and an
+    interrupted start leaves no worker behind); the workers ignore SIGINT and no longer block
+    it.  Before: SIGINT was SIG_IGN during the spawn and multiprocessing's resource tracker
+    unblocked it, so a Ctrl-C then (CI: right after "phase: setup") was discarded and the
+    study ran to its end."""
+    import threading
+    from pathlib import Path
+
+    from pyidapbc.search import evaluator as ev
+
+    class Stop(Exception):
+        pass
+
+    got: list[int] = []
+
+    def handler(signum, frame):
+        got.append(signum)
+        if raises:
+            raise Stop
+
+    done = threading.Event()
+    other = threading.Thread(target=done.wait, daemon=True)  # a thread that takes signals
+    other.start()
+    real = ev.ProcessPoolExecutor
+
+    def pool_then_signal(*args, **kwargs):
+        pool = real(*args, **kwargs)
+        signal.pthread_kill(other.ident, signal.SIGINT)
+        time.sleep(0.1)  # the main thread checks its pending handlers meanwhile
+        return pool
+
+    old = signal.signal(signal.SIGINT, handler)
+    evaluator = ev.Evaluator(None, 2)
+    try:
+        monkeypatch.setattr(ev, "ProcessPoolExecutor", pool_then_signal)
+        if raises:
+            with pytest.raises(Stop):
+                evaluator.start()
+            assert not evaluator.processes and got == [signal.SIGINT]
+            return
+        evaluator.start()
+        assert got == [signal.SIGINT] and evaluator.processes
+        evaluator.attach(Path("/proc/self/status"))  # the "problem": Path.read_text reads
+        status = evaluator.submit(Path.read_text).get()  # the worker's own status
+        fields = dict(line.split(":\t") for line in status.splitlines() if ":\t" in line)
+        sigint = 1 << (signal.SIGINT - 1)
+        assert int(fields["SigIgn"], 16) & sigint and not int(fields["SigBlk"], 16) & sigint
+    finally:
+        evaluator.close(abort=True)
+        signal.signal(signal.SIGINT, old)
+        done.set()
+
+
+def test_a_ctrl_c_that_pydantic_swallows_is_not_lost(monkeypatch, recwarn):
+    """CI: a Ctrl-C right after "phase: setup" arrived while the study was serialised;
+    pydantic-core turns any exception raised in a callable discriminator (the dictionary's
+    family) into a serializer warning, so the Interrupted was swallowed and the study ran to
+    its end.  Now the (de)serialisation holds the signal back and raises it afterwards, and a
+    swallowed Interrupted is raised again at the next phase or progress line."""
+    from pyidapbc import errors
+    from pyidapbc.config import load_study
+    from pyidapbc.config.sections import PolynomialDictionary
+
+    study = load_study(ROOT / "studies" / "regulation.toml")
+    real = PolynomialDictionary.__getattribute__
+    sent: list[int] = []
+
+    def signal_on_family(self, name):
+        if name == "family" and not sent:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(self, name)
+
+    monkeypatch.setattr(PolynomialDictionary, "__getattribute__", signal_on_family)
+    assert errors.cli_main(study.to_dict)() == 128 + signal.SIGINT  # raised, not swallowed
+    assert sent and not [w for w in recwarn if "serializer" in str(w.message)]
+    monkeypatch.undo()
+
+    def swallowed_then_next_phase() -> None:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+        except BaseException:  # noqa: BLE001 - what a careless library does
+            pass
+        errors.check_interrupted()
+
+    assert errors.cli_main(swallowed_then_next_phase)() == 128 + signal.SIGTERM
+    errors.check_interrupted()  # cleared: nothing raised
+
+
+def test_a_signal_during_the_commit_waits_for_the_move(tmp_path, monkeypatch):
+    """SIGTERM (delivered to another thread, as a process-directed signal may be) in the middle
+    of the move into the results folder takes effect only once the folder is complete.
+    Before: the move was guarded by blocking the signal in the main thread only, and Python
+    ran the handler in the main thread at once."""
+    import threading
+
+    from pyidapbc import resultsdir
+
+    class Stop(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stop
+
+    folder = resultsdir.RunFolder(tmp_path / "out", ["python", "-m", "pyidapbc.study"])
+    staging = folder.open(False)
+    for name in ("summary.json", "history.csv"):
+        (staging / name).write_text("{}")
+    folder.write_manifest(time.time())
+    done = threading.Event()
+    other = threading.Thread(target=done.wait, daemon=True)
+    other.start()
+    real = os.replace
+    moved: list[str] = []
+
+    def replace_then_signal(src, dst):
+        if not moved:
+            signal.pthread_kill(other.ident, signal.SIGTERM)
+            time.sleep(0.05)
+        moved.append(str(dst))
+        return real(src, dst)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        monkeypatch.setattr(resultsdir.os, "replace", replace_then_signal)
+        with pytest.raises(Stop):
+            folder.commit()
+    finally:
+        monkeypatch.undo()
+        signal.signal(signal.SIGTERM, old)
+        done.set()
+        folder.close()
+    assert (tmp_path / "out" / "manifest.json").is_file() and len(moved) >= 3

@@ -21,7 +21,7 @@ from pydantic import (
     model_validator,
 )
 
-from ..errors import ConfigError
+from ..errors import ConfigError, deferred_signals
 from .errors import to_config_error
 from .fields import Ctx, Default, Text, ctx_of, fail
 from .sections import (
@@ -208,7 +208,8 @@ class Study(Section):
     def to_dict(self) -> dict[str, Any]:
         """All values (defaults filled in, paths absolute) in the layout of the study file;
         JSON-serialisable (``inf`` becomes ``Infinity``) and accepted by :meth:`from_dict`."""
-        out = _plain(self.model_dump(by_alias=True, exclude_none=True))
+        with deferred_signals():  # the tagged unions' discriminators would swallow a Ctrl-C
+            out = _plain(self.model_dump(by_alias=True, exclude_none=True))
         if not out.get("reference"):
             out.pop("reference", None)
         return out
@@ -228,8 +229,9 @@ class Study(Section):
         ctx = Ctx(label, base, Path(path).stem if path is not None else "study")
         if not isinstance(data, Mapping):
             raise ConfigError(label, None, f"expected a table of tables, got {type(data).__name__}")
-        try:
-            study = cls.model_validate(dict(data), context={"ctx": ctx})
+        try:  # the tagged unions' discriminators would swallow a Ctrl-C (deferred_signals)
+            with deferred_signals():
+                study = cls.model_validate(dict(data), context={"ctx": ctx})
         except ValidationError as exc:
             raise to_config_error(exc, label, cls) from None
         study._path = Path(path).resolve() if path is not None else None

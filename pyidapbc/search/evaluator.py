@@ -6,7 +6,7 @@ a pure function of its decision vector, so a parallel or distributed run gives e
 results of a serial one.
 
 Ctrl-C (which a terminal sends to the whole process group) is handled by the caller alone:
-worker processes start with SIGINT ignored, so none prints a traceback,
+worker processes start with SIGINT blocked, then ignored, so none prints a traceback,
 and an interrupted caller kills them at once (:meth:`Evaluator.close` with ``abort``).  A
 worker that dies (SIGTERM, SIGKILL, out of memory) breaks the pool: the caller gets one line,
 never a hang (``concurrent.futures`` handles dead workers; ``multiprocessing.Pool`` waits
@@ -22,18 +22,18 @@ import os
 import pickle
 import signal
 import tempfile
-import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from functools import partial
+from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..env import tune_gc
-from ..errors import UserError
+from ..errors import UserError, deferred_signals
 from ..scratch import scratch_dir, sweep
 from .problem import DesignProblem, Evaluation
 
@@ -46,7 +46,8 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 def _init_worker(path: str, ready: Any, modules: tuple[str, ...] = ()) -> None:
     global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C, and
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # was blocked (start)
     tune_gc()
     # started before the parent has built the problem (Evaluator.start): import what the
     # problem needs meanwhile, then wait for it (and end if the parent is gone)
@@ -148,24 +149,25 @@ class Evaluator:
         self._scratch = contextlib.ExitStack()
         self._path = self._scratch.enter_context(scratch_dir("workers")) / "problem.pickle"
         self._ready = ctx.Event()
-        # the workers inherit an ignored SIGINT (exec keeps SIG_IGN), so that a Ctrl-C
-        # while they start (and import numpy, ...) is no KeyboardInterrupt traceback in
-        # each of them; meanwhile SIGINT is blocked here, so the caller's own Ctrl-C stays
-        # pending (Linux never discards a blocked signal) and arrives after the spawn
-        main = threading.current_thread() is threading.main_thread()
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        # the workers inherit a blocked SIGINT (fork and exec keep the signal mask) and
+        # ignore it from their initializer on, so that a Ctrl-C while they start (and
+        # import numpy, ...) is no KeyboardInterrupt traceback in each of them; here it
+        # takes effect once they exist.  (SIG_IGN here instead lost a Ctrl-C that another
+        # thread took, and multiprocessing's resource tracker *unblocks* SIGINT when it
+        # starts: hence it starts first.)
+        resource_tracker.ensure_running()
         try:
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
-                                             initializer=_init_worker,
-                                             initargs=(str(self._path), self._ready,
-                                                       tuple(modules)))
-            for _ in range(self.workers):  # each submit starts a worker (while none is
-                self._pool.submit(_ready)  # idle): all of them now, ignoring SIGINT
+            with deferred_signals():
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                                 initializer=_init_worker,
+                                                 initargs=(str(self._path), self._ready,
+                                                           tuple(modules)))
+                for _ in range(self.workers):  # each submit starts a worker (while none
+                    self._pool.submit(_ready)  # is idle): all of them now, SIGINT blocked
+        except BaseException:  # Ctrl-C while they started: none is left waiting
+            self.close(abort=True)
+            raise
         finally:
-            if main:
-                signal.signal(signal.SIGINT, handler)
-            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             for k, v in saved.items():
                 if v is None:
                     os.environ.pop(k, None)

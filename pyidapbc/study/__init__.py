@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..env import tune_gc
-from ..errors import Interrupted, UserError, cli_main
+from ..errors import Interrupted, UserError, check_interrupted, cli_main
 
 if TYPE_CHECKING:
     from ..config import Study
@@ -72,7 +72,9 @@ PHASE = ["setup"]
 
 
 def _enter(phase: str) -> None:
-    """Record (and log) the phase the run enters: an interruption names it."""
+    """Record (and log) the phase the run enters: an interruption names it (one that a
+    library swallowed in the phase before is raised here, naming that phase)."""
+    check_interrupted()
     PHASE[0] = phase
     log.info("phase: %s", phase)
 

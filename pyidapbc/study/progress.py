@@ -7,10 +7,8 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    pass
+from ..errors import check_interrupted
 
 log = logging.getLogger("pyidapbc.study")
 
@@ -30,6 +28,7 @@ class Progress:
                             dynamic_ncols=True)
 
     def update(self, row: dict) -> None:
+        check_interrupted()  # a Ctrl-C that a library swallowed during the step
         self.done = row["generation"]
         self.evals += row.get("batch", 0)
         # design_status is the inner problem's verdict on its sample, not the certificate's
