@@ -22,6 +22,8 @@ import os
 import pickle
 import signal
 import tempfile
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -111,6 +113,38 @@ class _Running:
                             "--workers or a smaller problem") from None
 
 
+class _Offer:
+    """The handle of :meth:`Evaluator.offer`: ``fn`` goes to the first worker that becomes
+    idle, unless ``get()`` comes first and runs it here."""
+
+    POLL = 0.05  # seconds between looks at the workers (a done callback would be exact)
+
+    def __init__(self, evaluator: Evaluator, fn: Callable[..., Any], args: tuple) -> None:
+        self.evaluator, self.fn, self.args = evaluator, fn, args
+        self.sent: _Running | None = None  # in a worker
+        self._taken = False  # here
+        self._lock = threading.Lock()
+        threading.Thread(target=self._dispatch, name="offer", daemon=True).start()
+
+    def _dispatch(self) -> None:
+        while True:
+            with self._lock:
+                if self._taken or not self.evaluator.processes:
+                    return
+                self.sent = self.evaluator._submit_if_idle(self.fn, self.args)
+                if self.sent is not None:
+                    return
+            time.sleep(self.POLL)
+
+    def get(self) -> Any:
+        """The result: from the worker that took it (waits), else computed here now."""
+        with self._lock:
+            self._taken = self.sent is None
+        if self.sent is not None:
+            return self.sent.get()
+        return self.fn(self.evaluator.local, *self.args)
+
+
 class Evaluator:
     """Maps decision vectors to :class:`Evaluation` s; use as a context manager.  ``problem``
     may come later (:meth:`start`, then :meth:`attach`): the worker processes then start
@@ -124,6 +158,7 @@ class Evaluator:
         self._client: Client | None = None
         self._scratch: contextlib.ExitStack | None = None
         self._futures: list[Future] = []  # of submit(): close() waits for none of them
+        self._lock = threading.Lock()
         self._local = problem  # serial path, seeds and refinement
         self._path: Path | None = None  # the pickled problem the workers load
         self._ready: Any = None  # set when the file is written
@@ -206,7 +241,8 @@ class Evaluator:
         caller's scratch folder and the FMU cache), so once no task is left the idle workers
         are killed too, instead of waiting for each interpreter to tear down its modules."""
         if self._pool is not None:
-            pool, self._pool = self._pool, None
+            with self._lock:
+                pool, self._pool = self._pool, None
             idle = not any(not f.done() for f in self._futures)
             killed = False
             if abort or idle:
@@ -235,25 +271,29 @@ class Evaluator:
         its own copy of the problem, while this process goes on; returns a handle whose
         ``get()`` waits for the result (and raises what ``fn`` raised).  Without worker
         processes ``fn`` runs here, at ``get()``."""
-        if self._pool is not None:
-            future = self._pool.submit(_call, fn, args)
-            self._futures = [f for f in self._futures if not f.done()] + [future]
-            return _Running(future)
+        with self._lock:  # also from threads (the long runs', offers)
+            if self._pool is not None:
+                return self._submit(fn, args)
         return _Later(fn, self.local, args)
 
-    def worker_cpu(self) -> float:
-        """CPU seconds the worker processes have used so far (Linux ``/proc``; 0 elsewhere
-        and for Dask), for the per-phase timings of a study."""
-        total = 0.0
-        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
-            try:
-                fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            except (OSError, IndexError):
-                continue
-            # utime, stime and those of the children it waited for (a C compiler)
-            ticks = sum(int(v) for v in fields[11:15])
-            total += ticks / os.sysconf("SC_CLK_TCK")
-        return total
+    def _submit(self, fn: Callable[..., Any], args: tuple) -> _Running:
+        assert self._pool is not None  # the caller holds self._lock
+        future = self._pool.submit(_call, fn, args)
+        self._futures = [f for f in self._futures if not f.done()] + [future]
+        return _Running(future)
+
+    def _submit_if_idle(self, fn: Callable[..., Any], args: tuple) -> _Running | None:
+        """:meth:`submit` if a worker has no task (else None), in one step."""
+        with self._lock:
+            if self._pool is None or sum(not f.done() for f in self._futures) >= self.workers:
+                return None
+            return self._submit(fn, args)
+
+    def offer(self, fn: Callable[..., Any], *args: Any) -> _Offer:
+        """Like :meth:`submit`, but ``fn`` waits for a worker that is idle (one busy with
+        another task would make this process wait behind it), and the handle's ``get()``
+        runs ``fn`` here if none has taken it by then."""
+        return _Offer(self, fn, args)
 
     def map(self, vectors: Sequence[np.ndarray], inner: bool | None = None) -> list[Evaluation]:
         """Evaluate in order; ``inner`` overrides ``search.inner_least_squares``."""

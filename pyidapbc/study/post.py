@@ -2,8 +2,8 @@
 controller FMU and SSP, the closed forms, and for an orbit the long co-simulation runs of the
 exported SSP).  With evaluation workers the exports are made in them (the controller and SSP
 in one, the closed forms in another, then one long run per communication step) while this
-process analyses the design and draws the figures (those of the search in a worker that is
-free by then); without, here, in the same order."""
+process analyses the design and draws the figures (those of the search in the first worker
+that becomes idle, or here if none has by then); without, here, in the same order."""
 
 from __future__ import annotations
 
@@ -53,17 +53,22 @@ def _cosim(problem: Any, ssp: str, x0: Any, amplitude: list[float], step: float
                        LONG_PERIODS, (step,))[0]
 
 
-def _search_figures(problem: Any, out: str, formats: Any) -> float:
-    """The figures of the search (objectives per generation, the Pareto front and the
-    pairwise panels) of the results folder ``out``; seconds.  They need only the folder's
-    files, so a worker draws them while this process draws the selected design's."""
-    from ..plots import plot_history, plot_pareto
+#: the search's figures, each drawn by whichever process is free first (:func:`_search_figure`)
+SEARCH_FIGURES = ("history", "front", "pairwise")
+
+
+def _search_figure(problem: Any, out: str, which: str, formats: Any) -> float:
+    """One figure of the search (``which`` of :data:`SEARCH_FIGURES`: the objectives per
+    generation, the Pareto front, the pairwise panels) of the results folder ``out``;
+    seconds.  They need only the folder's files, so workers draw them while this process
+    draws the selected design's."""
+    from ..plots import plot_front, plot_history, plot_pairwise
     from ..results import load_results
 
     t0 = time.perf_counter()
     results = load_results(Path(out))
-    plot_history(results, Path(out) / "figures", formats)
-    plot_pareto(results, Path(out) / "figures", formats)
+    plot = {"history": plot_history, "front": plot_front, "pairwise": plot_pairwise}[which]
+    plot(results, Path(out) / "figures", formats)
     return time.perf_counter() - t0
 
 
@@ -164,20 +169,22 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
             fmu_loop = None
         else:
             exports.start_long_runs(amp, long_run_steps)
-    # the search's figures in a worker if one is free (the exports use both at first), else
-    # here after the design's
-    free = exports.background and (exports.controller.done() or exports.forms.done())
-    search_figures = _job(exports.evaluator if free else None, selected, _search_figures,
-                          str(out), formats)
+    # each of the search's figures in the first worker that is idle (the exports may use
+    # both), else here after the design's
+    search_figures = [exports.evaluator.offer(_search_figure, str(out), which, formats)
+                      if exports.background else
+                      _Later(_search_figure, selected.problem, (str(out), which, formats))
+                      for which in SEARCH_FIGURES]
     view = None
     t0 = time.perf_counter()
     try:
         view = selected.shown()
         plot_design(results, view, out / "figures", formats)
-        seconds = search_figures.get()  # drawn meanwhile in a worker (or now, here)
+        # drawn meanwhile in workers (or now, here)
+        seconds = [(job.get(), getattr(job, "sent", None) is not None) for job in search_figures]
         phases["figures"] = {"seconds": time.perf_counter() - t0}
-        if free:
-            phases["search_figures"] = {"seconds": seconds}
+        if any(elsewhere for _, elsewhere in seconds):
+            phases["search_figures"] = {"seconds": sum(s for s, e in seconds if e)}
         t1 = time.perf_counter()
         path = write_report(results, view)
         phases["report"] = {"seconds": time.perf_counter() - t1}
