@@ -142,7 +142,9 @@ class _Offer:
             self._taken = self.sent is None
         if self.sent is not None:
             return self.sent.get()
-        return self.fn(self.evaluator.local, *self.args)
+        if not hasattr(self, "_result"):  # computed once, like a future's result
+            self._result = self.fn(self.evaluator.local, *self.args)
+        return self._result
 
 
 class Evaluator:
