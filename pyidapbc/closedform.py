@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import keyword
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import sympy as sp
@@ -40,6 +40,27 @@ class ClosedForms:
     f_d: sp.Matrix
     u: sp.Matrix
     eta: sp.Matrix
+    _latex: dict[int, dict[str, str]] = field(default_factory=dict, repr=False, compare=False)
+
+    def latex(self, digits: int = 4) -> dict[str, str]:
+        """LaTeX of the forms, floats rounded to ``digits`` significant digits (display: the
+        exact coefficients stay in ``summary.json``): ``H_d``, ``J_d``, ``R_d`` (matrices),
+        ``u`` (an expression for one input), ``eta``, and the entries ``J_d[i,j]``,
+        ``R_d[i,j]``; computed once (the report and ``design.tex`` share them)."""
+        if digits not in self._latex:
+            def r(e: sp.Expr) -> sp.Expr:
+                return round_expr(e, digits)
+
+            out = {"H_d": sp.latex(r(self.H_d)), "J_d": sp.latex(self.J_d.applyfunc(r)),
+                   "R_d": sp.latex(self.R_d.applyfunc(r)),
+                   "u": sp.latex(r(self.u[0]) if self.u.rows == 1 else self.u.applyfunc(r)),
+                   "eta": sp.latex(self.eta.applyfunc(r))}
+            for key, M in (("J_d", self.J_d), ("R_d", self.R_d)):
+                for i in range(M.rows):
+                    for j in range(M.cols):
+                        out[f"{key}[{i},{j}]"] = sp.latex(r(M[i, j]))
+            self._latex[digits] = out
+        return self._latex[digits]
 
     def as_strings(self, digits: int | None = None) -> dict:
         """Readable strings (``summary.json``, for people: never parsed back); rounded to
@@ -75,18 +96,10 @@ def closed_forms(plant: Plant, target: TargetSystem) -> ClosedForms:
 
 # -- LaTeX, Python and C ------------------------------------------------------------------------
 def to_latex(forms: ClosedForms, digits: int = 4) -> dict[str, str]:
-    """LaTeX of the rounded closed forms (display; the exact coefficients stay in
-    summary.json)."""
-    def r(e: sp.Expr) -> sp.Expr:
-        return round_expr(e, digits)
-
-    return {
-        "H_d": sp.latex(r(forms.H_d)),
-        "J_d": sp.latex(forms.J_d.applyfunc(r)),
-        "R_d": sp.latex(forms.R_d.applyfunc(r)),
-        "u": sp.latex(forms.u.applyfunc(r)),
-        "eta": sp.latex(forms.eta.applyfunc(r)),
-    }
+    """LaTeX of the rounded ``H_d``, ``J_d``, ``R_d``, ``u`` and ``eta`` (``design.tex``;
+    :meth:`ClosedForms.latex`)."""
+    tex = forms.latex(digits)
+    return {k: tex[k] for k in ("H_d", "J_d", "R_d", "u", "eta")}
 
 
 def _functions(forms: ClosedForms) -> dict[str, list[sp.Expr]]:

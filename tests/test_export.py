@@ -64,3 +64,15 @@ def test_latex_of_exact_design(plant):
     tex = to_latex(closed_forms(plant, target))
     assert "p^{2}" in tex["H_d"] and "Q^{3}" in tex["H_d"]
     assert tex["J_d"].startswith("\\left[\\begin{matrix}")
+
+
+def test_latex_is_computed_once_for_the_report_and_design_tex(plant):
+    """Before: the report computed its LaTeX twice per run and design.tex once more, by a
+    second copy of the same code (a 1 x 1 matrix for one input there, an expression in the
+    report)."""
+    target, _ = exact_regulation_design(plant.parameters)
+    forms = closed_forms(plant, target)
+    tex = forms.latex()
+    assert forms.latex() is tex
+    assert to_latex(forms) == {k: tex[k] for k in ("H_d", "J_d", "R_d", "u", "eta")}
+    assert not tex["u"].startswith("\\left[") and "J_d[0,1]" in tex

@@ -16,7 +16,7 @@ from pathlib import Path
 from ..errors import cli_main
 from ..plots import Shown, plot_results
 from ..results import Results, load_results
-from .format import indefinite_intervals, latex_forms
+from .format import indefinite_intervals
 from .guarantee import _certificate
 from .sections import (
     _closed_forms,
@@ -29,7 +29,7 @@ from .sections import (
     _stability,
 )
 
-__all__ = ["indefinite_intervals", "latex_forms", "main", "report_folder", "write_report"]
+__all__ = ["indefinite_intervals", "main", "report_folder", "write_report"]
 
 
 # ====================================================================== entry points

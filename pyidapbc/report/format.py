@@ -9,8 +9,6 @@ from typing import Any
 
 import numpy as np
 
-from ..plots import Shown
-
 # (file stem, caption); the selected design's figures
 FIGURES: tuple[tuple[str, str], ...] = (
     ("loss_history", "Objectives per generation (the shown design of each generation)."),
@@ -28,30 +26,6 @@ PSD_TOL = 1e-12  # eigenvalues above -PSD_TOL count as non-negative
 
 
 # ====================================================================== helpers
-def latex_forms(design: Shown, digits: int = 4) -> dict[str, str]:
-    """``sympy.latex`` of the design's closed forms, floats rounded to ``digits``
-    significant digits: ``H_d``, ``J_d``, ``R_d`` (matrices), ``u``, ``eta``, and the matrix
-    entries as ``J_d[i,j]``, ``R_d[i,j]``."""
-    import sympy as sp
-
-    from ..closedform import round_expr
-
-    f = design.forms
-
-    def r(e: Any) -> Any:
-        return round_expr(e, digits)
-
-    out = {"H_d": sp.latex(r(f.H_d)), "J_d": sp.latex(f.J_d.applyfunc(r)),
-           "R_d": sp.latex(f.R_d.applyfunc(r)),
-           "u": sp.latex(r(f.u[0]) if f.u.rows == 1 else f.u.applyfunc(r)),
-           "eta": sp.latex(f.eta.applyfunc(r))}
-    for key, M in (("J_d", f.J_d), ("R_d", f.R_d)):
-        for i in range(M.rows):
-            for j in range(M.cols):
-                out[f"{key}[{i},{j}]"] = sp.latex(r(M[i, j]))
-    return out
-
-
 def indefinite_intervals(t: np.ndarray, lam: np.ndarray,
                          tol: float = PSD_TOL) -> tuple[float, list[tuple[float, float]]]:
     """Fraction of ``[t[0], t[-1]]`` and the intervals where ``lam < -tol`` (zero crossings

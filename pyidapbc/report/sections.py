@@ -16,7 +16,6 @@ from .format import (
     _mu,
     _table,
     indefinite_intervals,
-    latex_forms,
 )
 
 
@@ -82,7 +81,7 @@ def _region_text(region: dict[str, Any], given: Any) -> str:
 
 def _closed_forms(results: Results, design: Shown) -> list[str]:
     sel = results.summary["selected"]
-    tex = latex_forms(design)
+    tex = design.forms.latex()
     n = len(results.states)
     names = ", ".join(results.states)
     lines = ["## Selected design: closed forms", "",
