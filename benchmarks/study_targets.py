@@ -5,11 +5,12 @@
 1. regulation.toml: a design with mean ||eta||^2 <= 1e-10 and |q(T) - q*| <= 1e-3;
 2. orbit.toml: mean ||eta||^2 <= 1e-8 over the period with ||x(T) - x0|| <= 1e-3;
 3. wall time of the default orbit study (target <= 90 s on 2 cores) and of --quick
-   (target <= 10 s, both studies), with the wall and CPU seconds and plant simulations of
-   every phase (setup, search, refinement, certificate, closed forms, analysis, summary,
-   figures, report, exports; work done in a worker beside this process is listed under its
-   own name and the wait for it as "(waited for)") from the run's timings.json, the CPU of
-   the whole run (all its processes) and the ratio to the target;
+   (target <= 10 s, both studies), with the wall seconds and plant simulations of every
+   phase (search, refinement, sparse refinement, certificate, closed forms, analysis,
+   summary, figures, report, exports; work done in a worker beside this process is listed
+   under its own name, e.g. ``search_figures``, and the wait for it as ``exports_waited``)
+   from the run's timings.json, the CPU of the whole run (all its processes) and the ratio to
+   the target;
 4. parallel efficiency at 2 workers (target >= 70%): the same 6-generation search with 1 and 2
    workers, efficiency = t1 / (2 t2).
 Each study runs through the CLI exactly as a user runs it; the numbers come from the
@@ -66,7 +67,7 @@ def verdict(ok: bool) -> str:
 
 
 def phases(name: str, out: Path) -> str:
-    """One line: wall (and CPU) seconds and plant simulations per phase of a finished run."""
+    """One line: wall seconds and plant simulations per phase of a finished run."""
     path = out / "timings.json"
     if not path.exists():
         return f"{name}: no timings.json"
@@ -74,12 +75,10 @@ def phases(name: str, out: Path) -> str:
     parts = []
     for phase, v in t.items():
         text = f"{phase} {v['seconds']:.1f}s"
-        if "cpu" in v:
-            text += f"/{v['cpu']:.1f}s cpu"
         if "evaluations" in v:
             text += f" ({v['evaluations']} simulations)"
         parts.append(text)
-    return f"{name} phases (wall/cpu): " + ", ".join(parts)
+    return f"{name} phases (wall): " + ", ".join(parts)
 
 
 def quick(studies: Path, out: Path, name: str, repeat: int = 1) -> list[str]:
