@@ -707,8 +707,9 @@ def test_a_ctrl_c_while_the_workers_start_is_not_lost(monkeypatch, raises):
         evaluator.attach(Path("/proc/self/status"))  # the "problem": Path.read_text reads
         status = evaluator.submit(Path.read_text).get()  # the worker's own status
         fields = dict(line.split(":\t") for line in status.splitlines() if ":\t" in line)
-        sigint = 1 << (signal.SIGINT - 1)
-        assert int(fields["SigIgn"], 16) & sigint and not int(fields["SigBlk"], 16) & sigint
+        sigint, sigterm = 1 << (signal.SIGINT - 1), 1 << (signal.SIGTERM - 1)
+        assert int(fields["SigIgn"], 16) & sigint  # SIGTERM: the default action
+        assert not int(fields["SigBlk"], 16) & (sigint | sigterm)
     finally:
         evaluator.close(abort=True)
         signal.signal(signal.SIGINT, old)

@@ -48,8 +48,10 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 def _init_worker(path: str, ready: Any, modules: tuple[str, ...] = ()) -> None:
     global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C, and
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # was blocked (start)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    # blocked while the parent started this process (deferred_signals): SIGTERM (and a
+    # killed pool's terminate()) ends it again, by the default action
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     tune_gc()
     # started before the parent has built the problem (Evaluator.start): import what the
     # problem needs meanwhile, then wait for it (and end if the parent is gone)
@@ -186,12 +188,12 @@ class Evaluator:
         self._scratch = contextlib.ExitStack()
         self._path = self._scratch.enter_context(scratch_dir("workers")) / "problem.pickle"
         self._ready = ctx.Event()
-        # the workers inherit a blocked SIGINT (fork and exec keep the signal mask) and
-        # ignore it from their initializer on, so that a Ctrl-C while they start (and
-        # import numpy, ...) is no KeyboardInterrupt traceback in each of them; here it
-        # takes effect once they exist.  (SIG_IGN here instead lost a Ctrl-C that another
-        # thread took, and multiprocessing's resource tracker *unblocks* SIGINT when it
-        # starts: hence it starts first.)
+        # the workers inherit a blocked SIGINT and SIGTERM (fork and exec keep the signal
+        # mask) and ignore SIGINT from their initializer on, so that a Ctrl-C while they
+        # start (and import numpy, ...) is no KeyboardInterrupt traceback in each of them;
+        # here it takes effect once they exist.  (SIG_IGN here instead lost a Ctrl-C that
+        # another thread took, and multiprocessing's resource tracker *unblocks* SIGINT
+        # when it starts: hence it starts first.)
         resource_tracker.ensure_running()
         try:
             with deferred_signals():
