@@ -18,6 +18,7 @@ u = 0 in the first step (fmpy's and libcosim's first step before) gives ~7e-5.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -456,3 +457,19 @@ def test_cli_rejects_a_folder_without_results(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert proc.stderr.strip() == (f"error: {tmp_path}: no summary.json (not a finished "
                                    "study results folder)")
+
+
+@pytest.mark.parametrize("kind", ["ssp", "pair"])
+def test_ecos_leaves_nothing_in_the_temporary_folder(kind: str, export: SimpleNamespace,
+                                                     tmp_path: Path, monkeypatch) -> None:
+    """Before: every Ecos run of an SSP left ``TMPDIR/ecos_ssp_<uuid>/`` (the SSD and both
+    FMUs) behind (a signal fuzz found them after every orbit study; /tmp held about 1 000)."""
+    import tempfile
+
+    pytest.importorskip("ecospy")
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    X = _run(kind, "ecos", export, 2e-3)
+    assert np.all(np.isfinite(X))
+    assert list(tmp_path.iterdir()) == []
+    assert os.environ["TMPDIR"] == str(tmp_path)

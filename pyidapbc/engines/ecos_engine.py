@@ -11,6 +11,7 @@ compare engines.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import UserError
+from ..scratch import scratch_dir
 from .base import (
     CONTROLLER,
     PLANT,
@@ -47,6 +49,24 @@ def _ecospy() -> Any:
 
 
 @contextmanager
+def _own_temp_folder() -> Iterator[Path]:
+    """Ecos extracts an SSP into ``TMPDIR/ecos_ssp_<uuid>`` and never removes it (0.7.2):
+    ``TMPDIR`` points into a scratch folder of ours for the simulation, removed with it (and
+    swept if this process is killed).  C++ reads ``TMPDIR`` at each call; Python's own
+    temporary folder is cached at its first use, so nothing else of this process moves."""
+    previous = os.environ.get("TMPDIR")
+    with scratch_dir("ecos") as folder:
+        os.environ["TMPDIR"] = str(folder)
+        try:
+            yield folder
+        finally:
+            if previous is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = previous
+
+
+@contextmanager
 def _simulation(step: float, models: Sequence[tuple[str, Path]] = (),
                 start: Mapping[str, float] | None = None, *, ssp: Path | None = None,
                 parameter_set: str | None = None) -> Iterator[Any]:
@@ -56,6 +76,7 @@ def _simulation(step: float, models: Sequence[tuple[str, Path]] = (),
     ecospy = _ecospy()
     error = ecospy.EcosLib.get_last_error
     with ExitStack() as stack:
+        stack.enter_context(_own_temp_folder())  # left last, after the simulation is freed
         if ssp is not None:
             sim = stack.enter_context(ecospy.EcosSimulation(step_size=step, ssp_path=str(ssp)))
         else:
