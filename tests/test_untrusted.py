@@ -797,3 +797,36 @@ def test_a_signal_during_the_commit_waits_for_the_move(tmp_path, monkeypatch):
         done.set()
         folder.close()
     assert (tmp_path / "out" / "manifest.json").is_file() and len(moved) >= 3
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_the_start_up_says_so_and_how_to_run_again(tmp_path, monkeypatch,
+                                                                   capsys, sig):
+    """A signal while the study is read and checked (a helper's signal fuzz: 17 of 62
+    trials in the first 0.65 s): before, a KeyboardInterrupt traceback from an import, a
+    silent death by SIGTERM, or a bare "interrupted (SIGTERM)"; now the handlers are in place
+    from the first line (``import pyidapbc.study`` no longer imports numpy) and the line
+    says what happened and the command to run again."""
+    import pyidapbc.study as study_cli
+
+    proc = subprocess.run([sys.executable, "-c", "import sys, pyidapbc.study; "
+                           "print(sorted({'numpy', 'sympy', 'scipy'} & set(sys.modules)))"],
+                          cwd=ROOT, capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "[]"
+    real = study_cli.study_from_args
+
+    def signal_while_reading(args):
+        os.kill(os.getpid(), sig)
+        time.sleep(0.5)  # not reached: the handler raises
+        return real(args)
+
+    monkeypatch.setattr(study_cli, "study_from_args", signal_while_reading)
+    out = tmp_path / "out"
+    argv = [str(ROOT / "studies" / "regulation.toml"), "--out", str(out), "--quick"]
+    assert study_cli.main(argv) == 128 + sig
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    name = signal.Signals(sig).name
+    assert last.startswith(f"interrupted ({name}) during the start-up") and \
+        "(nothing to resume). Run again with: python -m pyidapbc.study " in last, last
+    assert last.endswith(f"regulation.toml --out {out} --quick"), last
+    assert not out.exists()

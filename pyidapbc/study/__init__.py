@@ -29,7 +29,6 @@ from ..errors import Interrupted, UserError, check_interrupted, cli_main
 
 if TYPE_CHECKING:
     from ..config import Study
-from .post import LONG_PERIODS, _figures_report_export, start_exports
 from .progress import (
     Progress,
     _setup_logging,
@@ -168,6 +167,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     from ..builder import build_problem
     from ..search.evaluator import Evaluator
     from ..search.run import CHECKPOINT, load_checkpoint, search
+    from .post import LONG_PERIODS, _figures_report_export, start_exports
 
     t_start = time.perf_counter()
     started = time.time()
@@ -417,20 +417,27 @@ def study_from_args(args: argparse.Namespace) -> Study:
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    tune_gc()
-    if args.out is not None and not args.out.strip():
-        raise UserError("--out: an empty folder name (leave --out out to use output.dir)")
-    study = study_from_args(args)
-    if args.dask:  # before any folder or log line: a bad address is the only line
-        check_dask_address(args.dask)
-    workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
-    out = Path(args.out) if args.out else study.output.dir
-    from ..resultsdir import RunFolder
-    from ..search.checkpoint import generation
+    command = ["python", "-m", "pyidapbc.study", *(sys.argv[1:] if argv is None else argv)]
+    try:  # reading the study, checking it, locking the folder: nothing written yet
+        tune_gc()
+        if args.out is not None and not args.out.strip():
+            raise UserError("--out: an empty folder name (leave --out out to use output.dir)")
+        study = study_from_args(args)
+        if args.dask:  # before any folder or log line: a bad address is the only line
+            check_dask_address(args.dask)
+        workers = study.search.n_workers  # --workers 0 / search.workers = 0: all cores
+        out = Path(args.out) if args.out else study.output.dir
+        from ..resultsdir import RunFolder
+        from ..search.checkpoint import generation
 
-    folder = RunFolder(out, ["python", "-m", "pyidapbc.study", *(sys.argv[1:] if argv is None
-                                                                  else argv)])
-    staging = folder.open(args.resume)
+        folder = RunFolder(out, command)
+        staging = folder.open(args.resume)
+    except Interrupted as stop:
+        what = "" if args.resume else " (nothing to resume)"
+        print(f"interrupted ({signal.Signals(stop.signum).name}) during the start-up, before "
+              f"this run wrote anything{what}. Run again with: {shlex.join(command)}",
+              file=sys.stderr)
+        return stop.exit_code
     try:
         _setup_logging(staging)
         log.info("study %s (%s): %s, %d x %d, %d worker(s) -> %s", study.name, study.path,
