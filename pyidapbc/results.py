@@ -113,8 +113,10 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            if rows:  # every column of every row (a resumed run may add columns)
-                names = list(dict.fromkeys(k for row in rows for k in row))
+            if rows:  # every column of every row (a resumed run may add columns), in the
+                # order of the newest row: the rows of a checkpoint come back with their keys
+                # sorted, and a resumed run's history.csv had its columns in another order
+                names = list(dict.fromkeys([*rows[-1], *(k for row in rows for k in row)]))
                 writer = csv.DictWriter(fh, fieldnames=names, restval="")
                 writer.writeheader()
                 writer.writerows(rows)

@@ -233,6 +233,12 @@ def test_kill_and_resume_gives_the_same_front(tmp_path, algorithm):
     assert (killed / "pareto.csv").read_text() == (ref / "pareto.csv").read_text()
     hist = read_csv(killed / "history.csv")
     assert [int(r["generation"]) for r in hist] == list(range(1, 13))
+    # the columns in the order of a run that was not interrupted (before: sorted by name,
+    # as the checkpoint's rows come back)
+    header = (killed / "history.csv").read_text().splitlines()[0]
+    assert header == (ref / "history.csv").read_text().splitlines()[0]
+    assert f"resumed from the checkpoint at generation {stopped_at}" in \
+        (killed / "run.log").read_text()
 
 
 def test_ctrl_c_checkpoints_and_says_how_to_resume(tmp_path):
@@ -249,6 +255,8 @@ def test_ctrl_c_checkpoints_and_says_how_to_resume(tmp_path):
     assert proc.returncode == 130
     assert "--resume" in err and "Traceback" not in err
     assert _generation(out) >= 1
+    last = err.strip().splitlines()[-1]  # also in the run.log that stays with the checkpoint
+    assert last in (out / ".staging" / "run.log").read_text()
 
 
 def test_bad_study_file_is_one_line_exit_2(tmp_path):

@@ -178,6 +178,8 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     state = load_checkpoint(out, identity) if resume else None  # refuse early, one line
     if resume and state is None:
         log.info("no checkpoint in %s: starting from the beginning", out)
+    elif state is not None:
+        log.info("resumed from the checkpoint at generation %d", state.generation)
     if dask:
         check_dask_address(dask)
     # the worker processes start (and import) while this process builds the problem
@@ -372,6 +374,15 @@ def _write_phases(out: Path, phases: dict) -> None:
     (out / "timings.json").write_text(json.dumps(phases, indent=1) + "\n", encoding="utf-8")
 
 
+def _last_line(text: str) -> None:
+    """The line that ends an interrupted run: on stderr, and in ``run.log`` (which stays with
+    the checkpoint) once the run's logging is set up."""
+    if logging.getLogger("pyidapbc").handlers:
+        log.info("%s", text)
+    else:
+        print(text, file=sys.stderr)
+
+
 def _resume_command(args: argparse.Namespace, out: Path, resume: bool = True) -> str:
     """The command that continues this run, with every option it was given, quoted so that
     it pastes into a shell."""
@@ -448,14 +459,14 @@ def main(argv: list[str] | None = None) -> int:
         name = signal.Signals(stop.signum).name
         done = generation(staging / "checkpoint.npz")
         if done:
-            print(f"interrupted ({name}) during the {PHASE[0]}; the search is checkpointed "
-                  f"at generation {done} in {staging}. Resume with: "
-                  f"{_resume_command(args, out)}", file=sys.stderr)
+            _last_line(f"interrupted ({name}) during the {PHASE[0]}; the search is "
+                       f"checkpointed at generation {done} in {staging}. Resume with: "
+                       f"{_resume_command(args, out)}")
         else:
             folder.discard_if_empty()
-            print(f"interrupted ({name}) during the {PHASE[0]}, before the first generation "
-                  f"was complete (nothing to resume). Run again with: "
-                  f"{_resume_command(args, out, resume=False)}", file=sys.stderr)
+            _last_line(f"interrupted ({name}) during the {PHASE[0]}, before the first "
+                       f"generation was complete (nothing to resume). Run again with: "
+                       f"{_resume_command(args, out, resume=False)}")
         return stop.exit_code
     except BaseException:
         folder.discard_if_empty()
