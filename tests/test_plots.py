@@ -183,3 +183,51 @@ def test_inspector_pick(results_dir: Path) -> None:
         assert insp.design.index is None
     finally:
         results.close()
+
+
+def test_regulation_figures_speak_of_horizons_and_x_star(results_dir: Path, tmp_path: Path,
+                                                         monkeypatch) -> None:
+    """Before: a regulation design's figures said "one period", "10 periods", "along the
+    orbit", and marked x(0) at every t = kT as if the trajectory should return there (a
+    helper's new-user trial on a series-elastic arm)."""
+    from pyidapbc.plots import files
+    from pyidapbc.results import load_results
+
+    seen: list[tuple[str, list[str]]] = []
+    real = files.save_figure
+
+    def record(fig, out, name, **kwargs):
+        labels = [t.get_text() for ax in fig.axes if ax.get_legend() is not None
+                  for t in ax.get_legend().get_texts()]
+        title = fig._suptitle.get_text() if fig._suptitle else ""
+        seen.append((title.split(": ", 1)[-1], labels))  # without "<study>, design <label>"
+        return real(fig, out, name, **kwargs)
+
+    class Regulation:
+        """The orbit's results as a regulation task (what the figures read of a task)."""
+
+        def __init__(self, results):
+            self._r = results
+            self.kind = "regulation"
+            self.task = {**results.task, "kind": "regulation"}
+            self.summary = {**results.summary, "task": "regulation",
+                            "x_star": {s: 0.0 for s in results.states}}
+
+        def __getattr__(self, name):
+            return getattr(self._r, name)
+
+    monkeypatch.setattr(files, "save_figure", record)
+    with load_results(results_dir) as results:
+        shown = results.shown()
+        files.plot_design(results, shown, tmp_path / "orbit")
+        orbit, seen[:] = list(seen), []
+        files.plot_design(Regulation(results), shown, tmp_path / "regulation")
+        regulation = list(seen)
+    text = " ".join(title for title, _ in orbit)
+    assert "one period" in text and "periods" in text and "along the orbit" in text
+    assert any("x(0) at t = kT" in labels for _, labels in orbit)
+    text = " ".join(title for title, _ in regulation)
+    assert "period" not in text and "orbit" not in text, text
+    assert "one horizon" in text and "horizons" in text and "along the trajectory" in text
+    assert not any("x(0) at t = kT" in labels for _, labels in regulation)
+    assert any("x* (equilibrium)" in labels for _, labels in regulation)

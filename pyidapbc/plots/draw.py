@@ -109,19 +109,26 @@ def draw_states(axes: Sequence[Axes], results: Results, design: Shown) -> None:
 
 
 def draw_periods(axes: Sequence[Axes], results: Results, design: Shown) -> None:
-    """States over ``n_periods`` periods with the period boundaries and ``x0`` marked."""
+    """States over ``n_periods`` periods (an orbit: the period boundaries and ``x0``
+    marked) or horizons (regulation: the equilibrium ``x*``)."""
     res = design.periods
     if res is None:
         for ax in axes:
             _empty(ax, "no multi-period run")
         return
     T = design.horizon
+    orbit = results.task.get("kind") == "orbit"
+    x_star = results.summary.get("x_star") or {}
     for i, (ax, name) in enumerate(zip(axes, results.states, strict=False)):
         ax.plot(res.t, res.x[:, i], color="C0", lw=1)
         k = np.arange(design.n_periods + 1) * T
-        ax.plot(k, np.full(k.shape, design.x0[i]), ".", color="red", ms=4,
-                label="x(0) at t = kT" if i == 0 else None)
-        if name == results.task.get("position") and results.task.get("kind") == "orbit":
+        if orbit:  # the orbit returns to x0 after each period
+            ax.plot(k, np.full(k.shape, design.x0[i]), ".", color="red", ms=4,
+                    label="x(0) at t = kT" if i == 0 else None)
+        elif name in x_star:  # regulation stays at the equilibrium
+            ax.axhline(x_star[name], color="blue", ls="--", lw=1,
+                       label="x* (equilibrium)" if i == 0 else None)
+        if name == results.task.get("position") and orbit:
             ax.plot(k[:-1] + T / 2, np.full(design.n_periods, results.task["q_star"]), "x",
                     color="blue", ms=6, mew=1.5, label=f"{name}* at (k + 1/2) T")
         ax.set_ylabel(results.label(name))

@@ -114,22 +114,26 @@ def plot_design(results: Results, design: Shown, out: Path,
     n = len(results.states)
     tag = design.tag
     title = f"{results.name}, design {design.label}"
+    # an orbit's horizon is its period; regulation's is the horizon of the task
+    orbit = results.kind == "orbit"
+    span, along = ("period", "the orbit") if orbit else ("horizon", "the trajectory")
     paths = []
     fig = new_figure((7, 1.9 * n + 0.8))
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     draw_states(list(axes), results, design)
-    fig.suptitle(f"{title}: states over one period T = {design.horizon:g} s")
+    fig.suptitle(f"{title}: states over one {span} T = {design.horizon:g} s")
     paths += save_figure(fig, out, f"states_period{tag}", formats=formats)
     if design.periods is not None:
         fig = new_figure((11, 1.9 * n + 0.8))
         axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
         draw_periods(list(axes), results, design)
-        fig.suptitle(f"{title}: states over {design.n_periods} periods")
+        fig.suptitle(f"{title}: states over {design.n_periods} {span}s "
+                     f"({design.n_periods * design.horizon:g} s)")
         paths += save_figure(fig, out, f"states_{design.n_periods}_periods{tag}",
                              formats=formats)
     for name, draw, what in (("control_input", draw_input, "control input u(t)"),
-                             ("eta_sq", draw_eta, "matching residual along the orbit"),
-                             ("rd_min_eig", draw_rd, "min eigenvalue of R_d along the orbit")):
+                             ("eta_sq", draw_eta, f"matching residual along {along}"),
+                             ("rd_min_eig", draw_rd, f"min eigenvalue of R_d along {along}")):
         fig = new_figure((7, 3.6))
         draw(fig.add_subplot(), results, design)
         fig.suptitle(f"{title}: {what}", fontsize=10)
