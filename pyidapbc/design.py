@@ -29,6 +29,12 @@ from .closedform import ClosedForms, closed_forms
 from .plots import Shown
 from .search.problem import DesignProblem, Evaluation
 
+#: the finer grid of :meth:`Design.quadrature` (samples between two of the output grid + 1)
+QUADRATURE_FACTOR = 4
+#: above this relative change of J_task on the finer grid a study warns (the output grid is
+#: too coarse for the number to mean its digits)
+QUADRATURE_TOL = 1e-3
+
 FloatArray = NDArray[np.float64]
 
 __all__ = ["Design", "DesignRun", "DesignView", "RefineOptions"]
@@ -263,6 +269,27 @@ class Design:
             from .analysis import long_run
 
             self._cache[key] = long_run(self.problem, self.vector_unclipped(), n_periods)
+        return self._cache[key]
+
+    def quadrature(self, factor: int = QUADRATURE_FACTOR) -> dict[str, Any]:
+        """J_task on the study's output grid, where the task costs integrate by the
+        trapezoidal rule [section 4, costs], and on a ``factor`` times finer grid: how much
+        the sampling moves the number (``relative``; NaN when a run fails)."""
+        key = f"quadrature{factor}"
+        if key not in self._cache:
+            from .costs import Trajectory
+
+            p = self.load()
+            n = len(p.t)
+            m = factor * (n - 1) + 1
+            values = []
+            for res in (p.simulate(self.x0), p.simulate(self.x0, float(p.task.horizon), m)):
+                traj = Trajectory(res.t, res.x, res.u, res.eta, p.state_names)
+                values.append(float(p.task_cost(traj)) if res.ok else math.nan)
+            grid, fine = values
+            rel = abs(grid - fine) / abs(fine) if fine != 0 else abs(grid - fine)
+            self._cache[key] = {"n_output": n, "task": grid, "n_output_fine": m,
+                                "task_fine": fine, "relative": rel}
         return self._cache[key]
 
     def adopt_analysis(self, analysis: dict[str, Any]) -> None:

@@ -346,3 +346,66 @@ def test_prepared_exports_are_moved_into_export_or_discarded(tmp_path, monkeypat
     other.discard()
     assert not (tmp_path / PREPARED_EXPORT).exists()
     assert (tmp_path / "export" / "closed_loop.ssp").read_text() == "prepared"
+
+
+def test_the_selected_design_says_how_much_the_output_grid_moves_j_task(caplog):
+    """The task costs integrate by the trapezoidal rule on the output grid: J_task of the
+    selected design is also computed on a grid 4 times finer, recorded in summary.json, in
+    the report, and warned about when they differ by more than 0.1 % (a helper's new-user
+    trial: J_eff 0.57 % too high on a 251-sample grid, about the gap between the two
+    certified candidates the selection compared)."""
+    import logging
+
+    import numpy as np
+
+    from pyidapbc.builder import build_problem
+    from pyidapbc.config import load_study
+    from pyidapbc.design import Design
+    from pyidapbc.study.selection import quadrature_of
+
+    base = load_study(STUDIES / "regulation.toml")
+    out = {}
+    for n in (301, 5):
+        study = base.updated({"simulation.n_output": n})
+        problem = build_problem(study)
+        start = problem.seed_vectors(1, np.random.default_rng(0))[0]
+        design = Design.from_evaluation(problem, problem.evaluate(start), "seed")
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="pyidapbc.study"):
+            q = quadrature_of(design)
+        out[n] = (q, [r.getMessage() for r in caplog.records])
+        assert q["n_output"] == n and q["n_output_fine"] == 4 * (n - 1) + 1
+        assert q["task"] == pytest.approx(design.objectives["task"], rel=1e-12)
+    fine, coarse = out[301], out[5]
+    assert fine[0]["relative"] < 1e-3 and not fine[1]
+    # the same design on both grids: the fine values agree, the coarse grid is off
+    assert coarse[0]["task_fine"] == pytest.approx(fine[0]["task_fine"], rel=1e-3)
+    assert coarse[0]["relative"] > 1e-3
+    assert any("raise simulation.n_output" in m for m in coarse[1])
+
+
+def test_an_evaluation_s_objectives_are_those_of_its_vector():
+    """When the inner least squares leave the coefficient box, the design is clipped to it
+    and that is the vector returned; before, the closed loop was simulated before the clip,
+    so J_task and mean ||eta||^2 (and pareto.csv) belonged to the unclipped design: for most
+    evaluations of the shipped studies (69 of 80 seeds and random vectors of regulation.toml)."""
+    import numpy as np
+
+    from pyidapbc.builder import build_problem
+    from pyidapbc.config import load_study
+
+    problem = build_problem(load_study(STUDIES / "regulation.toml"))
+    rng = np.random.default_rng(1)
+    lo, hi = problem.genome.bounds
+    clipped = 0
+    for v in [*problem.seed_vectors(3, rng), *(rng.uniform(lo, hi) for _ in range(5))]:
+        e = problem.evaluate(np.asarray(v))
+        if e.failed:
+            continue
+        theta = problem.genome.decode(e.vector)[0]
+        clipped += bool(np.any(np.abs(theta) >= problem.genome.bound * (1 - 1e-12)))
+        again = problem.evaluate(e.vector, inner=False)
+        assert again.objectives["task"] == pytest.approx(e.objectives["task"], rel=1e-9)
+        assert again.metrics["mean_eta_sq"] == pytest.approx(e.metrics["mean_eta_sq"],
+                                                             rel=1e-6, abs=1e-30)
+    assert clipped >= 2  # the case in question was exercised

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ..design import QUADRATURE_TOL
 from ..plots import Shown, reference
 from ..results import Results
 from .format import (
@@ -149,6 +150,13 @@ def _metrics(results: Results, design: Shown) -> list[str]:
                   "controller)")
     rows += [("active terms", terms, r("n_terms")),
              ("J_task", _fmt(obj.get("task")), r("task"))]
+    q = results.summary.get("quadrature") or {}
+    if q.get("task_fine") is not None:  # the costs integrate on the output grid
+        rows.append((f"  J_task on a grid {(q['n_output_fine'] - 1) // (q['n_output'] - 1)} "
+                     f"times finer ({q['n_output_fine']} samples)",
+                     f"{_fmt(q['task_fine'])} ({_fmt(100 * q['relative'], '.2g')} % apart"
+                     + ("; raise simulation.n_output" if q["relative"] > QUADRATURE_TOL
+                        else "") + ")", "—"))
     for k in ("J_mid", "J_eigen", "J_eff", "J_period", "J_reg", "J_final"):
         if met.get(k) is not None:
             rows.append((f"  {k}", _fmt(met[k]), "—"))

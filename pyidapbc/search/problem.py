@@ -165,13 +165,15 @@ class DesignProblem:
             solved = self.project() if inner is not False else None
             if solved is None and self.inner_options is not None:
                 solved = self.check()
+            if solved is not None and np.any(np.abs(self.target.theta) > self.genome.bound):
+                # the box cuts the solution: judge (and simulate) the design that is written
+                # back, so that the objectives are those of the returned vector
+                self.target.theta = np.clip(self.target.theta, -self.genome.bound,
+                                            self.genome.bound)
+                solved = self.check()
             res = self.simulate(x0)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
             return self._failed(v, f"error: {exc}")
-        if solved is not None and np.any(np.abs(self.target.theta) > self.genome.bound):
-            # the box cuts the solution: judge the design that is written back
-            self.target.theta = np.clip(self.target.theta, -self.genome.bound, self.genome.bound)
-            solved = self.check()
         vector = self.genome.encode(self.target.theta, self.target.masks, x0[self._learn_idx])
         violation, design_status = 0.0, "unchecked"
         region = math.nan

@@ -41,6 +41,7 @@ from .selection import (
     _start_sparse,
     certified_as,
     prepare_orbit,
+    quadrature_of,
 )
 
 log = logging.getLogger("pyidapbc.study")
@@ -301,6 +302,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                          + ")")
                 for w in certificate.warnings:
                     log.warning("certificate warning: %s", w)
+            extra["quadrature"] = quadrature_of(selected)
             if problem.task.kind == "orbit":  # stability of the learned orbit [section 4.2.1]
                 _enter("analysis")
                 t0 = time.perf_counter()

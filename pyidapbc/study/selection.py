@@ -360,3 +360,20 @@ def _first_name(refined: dict[str, Any], r: Any) -> str:
     """The first pick name under which refinement ``r`` is recorded (a design picked twice is
     refined once)."""
     return next(k for k, v in refined.items() if v is r)
+
+
+def quadrature_of(selected: Any) -> dict[str, Any]:
+    """``summary.json`` ``quadrature``: J_task of the selected design on the output grid and
+    on a finer one (:meth:`pyidapbc.design.Design.quadrature`); a warning when they differ
+    by more than :data:`pyidapbc.design.QUADRATURE_TOL`."""
+    from ..design import QUADRATURE_TOL
+
+    q = selected.quadrature()
+    if not q["relative"] <= QUADRATURE_TOL:
+        log.warning("warning: J_task of the selected design is %.6g on the output grid (%d "
+                    "samples) and %.6g on a grid %d times finer (%.2g %% apart): the task "
+                    "costs integrate on the grid; raise simulation.n_output for a J_task "
+                    "accurate to its digits", q["task"], q["n_output"], q["task_fine"],
+                    (q["n_output_fine"] - 1) // (q["n_output"] - 1), 100 * q["relative"])
+    return {k: v if math.isfinite(v) else None for k, v in q.items()}  # JSON: no NaN
+
