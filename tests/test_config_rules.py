@@ -361,3 +361,31 @@ def test_every_key_is_documented_in_the_generated_reference() -> None:
     proc = subprocess.run([sys.executable, "-m", "pyidapbc.config"], capture_output=True,
                           text=True, cwd=ROOT, timeout=60, check=True)
     assert proc.stdout == text
+
+
+@pytest.mark.parametrize(("study", "degree", "hint"), [
+    ("inertia_wheel_pendulum", 4, 'not a polynomial: family = "trigonometric" or "sympy"'),
+    ("regulation", 2, "e.g. a higher degree")])
+def test_a_seed_outside_the_dictionary_says_how_to_widen_it(tmp_path, study, degree, hint):
+    """Before: "e.g. a higher degree" also for an energy with cos(q1), which no polynomial
+    degree holds (a helper's new-user trial)."""
+    from pyidapbc.config import load_study
+    from pyidapbc.study import check_seed_hamiltonian
+
+    text = (STUDIES / f"{study}.toml").read_text().replace('"../', f'"{ROOT}/')
+    lines, skip = [], False
+    for line in text.splitlines():
+        if line.startswith("["):
+            skip = line.strip() == "[dictionary]"
+            if skip:
+                lines += ["[dictionary]", 'family = "polynomial"', f"degree = {degree}"]
+                continue
+        if not skip:
+            lines.append(line)
+    path = tmp_path / f"{study}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    s = load_study(path)
+    with pytest.raises(UserError) as err:
+        check_seed_hamiltonian(s, build_problem(s))
+    assert "search.seed_hamiltonian: H is not in the dictionary" in str(err.value)
+    assert hint in str(err.value), str(err.value)

@@ -155,9 +155,11 @@ def check_seed_hamiltonian(study: Any, problem: Any) -> None:
     try:
         problem.library.coefficients_of(H, list(sym.x))
     except ValueError as exc:
+        how = "e.g. a higher degree" if H.is_polynomial(*sym.x) else \
+            'not a polynomial: family = "trigonometric" or "sympy" with its terms'
         raise UserError(f"{study.path}: search.seed_hamiltonian: {name} is not in the "
-                        f"dictionary ({exc}): widen [dictionary] (e.g. a higher degree) or "
-                        "drop the seed") from None
+                        f"dictionary ({exc}): widen [dictionary] ({how}) or drop the seed"
+                        ) from None
 
 
 def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
