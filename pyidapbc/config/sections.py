@@ -422,7 +422,10 @@ class RefineConfig(Section):
         description="matching tolerance J_mc <= eps_matching")] = 1e-4
     prune_threshold: Annotated[float, Num(0.0), Field(
         description="|xi| below this is set to zero")] = 1e-4
-    max_iter: Annotated[int, Int(1), Field(description="iterations per design")] = 100
+    max_iter: Annotated[int, Int(1), Field(
+        description="SLSQP iterations per pass: a design is refined in up to two passes "
+        "(before and after pruning), each repeated with more points where R_d >= 0 is "
+        "imposed and SLSQP left the region's R_d negative")] = 100
     max_task: Annotated[float | None, Num(0.0, lo_open=True), Field(
         description="a good design of the sparse refinement has J_task <= max_task; unset: "
         "any")] = None
