@@ -198,7 +198,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
         if problem.task.x_star is not None:
             eq = getattr(problem.task, "equilibrium")  # noqa: B009 - a RegulationTask
             log.info("equilibrium x* = %s, u* = %s (assigned from %s)",
-                     {k: round(v, 6) for k, v in eq.as_dict().items()},
+                     {k: round(v, 6) + 0.0 for k, v in eq.as_dict().items()},  # no -0.0
                      [round(float(v), 6) for v in eq.u], ", ".join(eq.given))
         with _evaluator(evaluator, dask) as evaluator:
             from .. import results

@@ -45,7 +45,8 @@ class Progress:
         else:
             left = self.total - self.done
             per = elapsed / max(1, row["generations_run"])
-            log.info("%s %d/%d %s evals/s=%.0f failures=%d eta=%.0fs", self.phase, self.done,
+            # "left", not "eta": eta is the matching residual [section 3.1]
+            log.info("%s %d/%d %s evals/s=%.0f failures=%d left=%.0fs", self.phase, self.done,
                      self.total, text, rate, row["failures"], left * per)
 
     def step(self, done: int, label: str) -> None:
@@ -55,8 +56,8 @@ class Progress:
             self.bar.set_postfix_str(label)
             self.bar.update(done - self.bar.n)
         elif done < self.total:
-            eta = f"{elapsed / done * (self.total - done):.0f}s" if done else "?"
-            log.info("%s %d/%d %s eta=%s", self.phase, done + 1, self.total, label, eta)
+            left = f"{elapsed / done * (self.total - done):.0f}s" if done else "?"
+            log.info("%s %d/%d %s left=%s", self.phase, done + 1, self.total, label, left)
 
     def note(self, row: dict) -> None:
         """Refinement progress within a design (called after every SLSQP iteration): the
