@@ -57,7 +57,9 @@ def _settings(results: Results) -> list[str]:
         ("search run", f"{_fmt(stats.get('evaluations'))} evaluations, "
                        f"{_fmt(stats.get('failures'))} failures, front of "
                        f"{_fmt(stats.get('front_size'))}, {_fmt(stats.get('seconds'), '.1f')} s"
-                       f"; whole study {_fmt(results.summary.get('seconds'), '.1f')} s"),
+                       f"; the study up to its summary "
+                       f"{_fmt(results.summary.get('seconds'), '.1f')} s (every phase, figures "
+                       "and exports included: timings.json)"),
     ]
     ident = results.summary.get("plant", {}).get("identification")
     if ident:  # no plant.model: the symbolic twin was identified from the FMU
