@@ -282,8 +282,8 @@ class Design:
             p = self.load()
             n = len(p.t)
             m = factor * (n - 1) + 1
-            values = []
-            for res in (p.simulate(self.x0), p.simulate(self.x0, float(p.task.horizon), m)):
+            values = []  # the grid's run is the one the figures show (computed once)
+            for res in (self.run().one, p.simulate(self.x0, float(p.task.horizon), m)):
                 traj = Trajectory(res.t, res.x, res.u, res.eta, p.state_names)
                 values.append(float(p.task_cost(traj)) if res.ok else math.nan)
             grid, fine = values

@@ -126,7 +126,8 @@ class _Offer:
         self.sent: _Running | None = None  # in a worker
         self._taken = False  # here
         self._lock = threading.Lock()
-        threading.Thread(target=self._dispatch, name="offer", daemon=True).start()
+        if evaluator.processes:  # else get() runs it here
+            threading.Thread(target=self._dispatch, name="offer", daemon=True).start()
 
     def _dispatch(self) -> None:
         while True:

@@ -72,11 +72,12 @@ def _search_figure(problem: Any, out: str, which: str, formats: Any) -> float:
     return time.perf_counter() - t0
 
 
-def _job(evaluator: Any, selected: Any, fn: Any, *args: Any) -> Any:
+def _job(evaluator: Any, selected: Any, fn: Any, *args: Any, offer: bool = False) -> Any:
     """A piece of the exports: :meth:`Evaluator.submit` (in a worker, or made here at
-    ``get()``); without an evaluator, made here at ``get()`` as well."""
+    ``get()``), or with ``offer`` :meth:`Evaluator.offer` (in the first worker that is idle,
+    else here at ``get()``); without an evaluator, made here at ``get()`` as well."""
     if evaluator is not None:
-        return evaluator.submit(fn, *args)
+        return evaluator.offer(fn, *args) if offer else evaluator.submit(fn, *args)
     return _Later(fn, selected.problem, args)
 
 
@@ -171,10 +172,8 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
             exports.start_long_runs(amp, long_run_steps)
     # each of the search's figures in the first worker that is idle (the exports may use
     # both), else here after the design's
-    search_figures = [exports.evaluator.offer(_search_figure, str(out), which, formats)
-                      if exports.background else
-                      _Later(_search_figure, selected.problem, (str(out), which, formats))
-                      for which in SEARCH_FIGURES]
+    search_figures = [_job(exports.evaluator, selected, _search_figure, str(out), which,
+                           formats, offer=True) for which in SEARCH_FIGURES]
     view = None
     t0 = time.perf_counter()
     try:
