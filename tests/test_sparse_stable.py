@@ -153,6 +153,39 @@ def test_sparsify_respects_max_terms_and_keeps_matching(orbit):
     assert scores.shape == (problem.target.n_params,) and np.all(scores >= 0)
 
 
+def test_sparse_path_closes_orbits_without_collapse_and_defers_rejected_removals(orbit,
+                                                                                  caplog):
+    """The orbit study's sparse refinement at --quick's 5 iterations per pass reaches a good
+    design (before: closure passes drove the designs into x0 held as an equilibrium, J_task
+    about 4, and no design was good), and a single removal refined and not taken is tried
+    after the others at the next level (before: the weakest term's removal failed at every
+    level, a refinement each time)."""
+    import logging
+    import re
+
+    problem, e = orbit
+    th = Thresholds(1e-8, rho_max=0.94, closure_max=1e-5, max_terms=15, max_task=0.01)
+
+    class Cfg:
+        eps_matching = 1e-8
+        prune_threshold = 1e-4
+        max_iter = 5
+
+    with caplog.at_level(logging.DEBUG, logger="pyidapbc.refine"):
+        r = sparsify(_Local(problem), e, Cfg, th, max_iter=5)
+    assert r.best is not None and th.meets(r.best)
+    assert r.best.objectives["task"] <= 0.01 and r.best.objectives["complexity"] <= 15
+    tries = [(int(m[1]), m[2], "(good)" in rec.getMessage()) for rec in caplog.records
+             if (m := re.match(r"sparse: (\d+) terms without \['([^']+)'\]", rec.getMessage()))]
+    assert tries
+    rejected: set[str] = set()
+    for n in sorted({t[0] for t in tries}, reverse=True):
+        level = [t for t in tries if t[0] == n]
+        first = level[0][1]
+        assert first not in rejected or all(t[1] in rejected for t in level), (n, first)
+        rejected |= {t[1] for t in level if not t[2]}
+
+
 def test_thresholds_meets():
     from pyidapbc.search.problem import Evaluation
 

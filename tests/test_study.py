@@ -114,16 +114,36 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
         assert (out / "export" / name).is_file(), name
     timings = json.loads((out / "timings.json").read_text())
     assert {"exports", "figures", "closed_forms"} <= set(timings)
-    if base == "orbit":  # 5 iterations per sparse pass find no good design: said loudly
-        assert s["designs"]["sparsest_good"] is None
-        assert "NO GOOD DESIGN: no design meets the thresholds (eps_matching <= 1e-08" in \
-            proc.stderr
-        assert "warning: no design meets the thresholds" in (out / "run.log").read_text()
-        assert "**No design meets these thresholds" in (out / "report.md").read_text()
+    if base == "orbit":  # 5 iterations per sparse pass: a good sparse design, selected
+        good = s["designs"]["sparsest_good"]
+        assert good is not None and "NO GOOD DESIGN" not in proc.stderr
+        assert good["n_terms"] <= 15 and good["task"] <= 0.01 and good["rho"] <= 0.94
+        assert good["closure"] <= 1e-5 and good["matching"] <= 1e-8
+        assert sel["n_terms"] == good["n_terms"]
+        assert sel["objectives"]["task"] == pytest.approx(good["task"])
     if base == "orbit":  # --quick: the long Ecos run at the first of output.long_run_steps
         runs = json.loads((out / "export" / "long_run.json").read_text())
         assert [r["step"] for r in runs["cosim"]] == [1e-3]
         assert runs["cosim"][0]["n_periods"] == 50 and runs["fmu_loop"]["n_periods"] == 50
+
+
+def test_no_good_design_is_said_loudly(tmp_path):
+    """Thresholds no design meets (J_task <= 1e-4 on the orbit): the study says so on stderr,
+    in run.log and in the report, and summary.json has no sparsest good design."""
+    text = (STUDIES / "orbit.toml").read_text()
+    text = text.replace('"../fmus/', f'"{ROOT}/fmus/').replace('"../models/', f'"{ROOT}/models/')
+    assert "\nmax_task = 0.01" in text
+    study = tmp_path / "orbit.toml"
+    study.write_text(text.replace("\nmax_task = 0.01", "\nmax_task = 1e-4"))
+    out = tmp_path / "out"
+    proc = cli(str(study), "--quick", "--out", str(out), "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["designs"]["sparsest_good"] is None
+    assert "NO GOOD DESIGN: no design meets the thresholds (eps_matching <= 1e-08" in \
+        proc.stderr and "max_task <= 0.0001" in proc.stderr
+    assert "warning: no design meets the thresholds" in (out / "run.log").read_text()
+    assert "**No design meets these thresholds" in (out / "report.md").read_text()
 
 
 def test_serial_and_parallel_runs_are_identical(tmp_path):

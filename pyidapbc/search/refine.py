@@ -41,7 +41,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import minimize
@@ -83,6 +83,16 @@ class Refined:
     improved: bool
 
 
+class _Run(NamedTuple):
+    """A closed-loop run of a pass at a chart point: ``J_task`` and its gradient, the
+    closure residual ``r = x(T) - x0`` and its Jacobian ``dr`` (chart coordinates)."""
+
+    task: float
+    grad: FloatArray
+    r: FloatArray
+    dr: FloatArray
+
+
 def merit(e: Evaluation, eps: float) -> tuple[int, float]:
     """Lexicographic: designs meeting the task's requirements with J_mc <= eps first (by
     J_task), then those violating only the matching tolerance (by J_mc), then the others
@@ -102,9 +112,10 @@ class _Pass:
                  progress: Progress | None, label: str, rho_max: float | None = None,
                  max_iter: int | None = None, closure_max: float | None = None,
                  added: FloatArray | None = None,
-                 check: DampingCheck | None = None) -> None:
+                 check: DampingCheck | None = None, task_max: float | None = None) -> None:
         self.problem, self.config, self.progress, self.label = problem, config, progress, label
         self.rho_max, self.closure_max = rho_max, closure_max
+        self.task_max = task_max if closure_max is not None else None
         self.max_iter = int(max_iter if max_iter is not None else config.max_iter)
         self._rho_cache: dict[bytes, float] = {}
         genome = problem.genome
@@ -128,7 +139,7 @@ class _Pass:
         self.simulations = 0
         self.iterations = 0
         self.best: tuple[float, np.ndarray, np.ndarray] | None = None  # task, theta, learned
-        self.cache: dict[bytes, tuple[float, FloatArray, float, FloatArray]] = {}
+        self.cache: dict[bytes, _Run] = {}
         self.started = time.perf_counter()
         self.last_log = self.started
         opt = problem.inner_options
@@ -146,19 +157,21 @@ class _Pass:
         return z[:chart.dim], z[chart.dim:]
 
     def _evaluate(self, z: FloatArray, chart: _Chart) -> tuple[float, FloatArray]:
-        return self._run(z, chart)[:2]
+        run = self._run(z, chart)
+        return run.task, run.grad
 
-    def _run(self, z: FloatArray, chart: _Chart) -> tuple[float, FloatArray, float, FloatArray]:
-        """``(J_task, its gradient, closure^2, its gradient)`` at ``z``, from one closed-loop
-        run with forward sensitivities (``closure = ||x(T) - x0||``: ``S(T)`` minus the
-        identity in the learned components)."""
+    def _run(self, z: FloatArray, chart: _Chart) -> _Run:
+        """``J_task``, ``x(T) - x0`` and their gradients at ``z``, from one closed-loop run
+        with forward sensitivities (that of ``x(T) - x0``: ``S(T)`` minus the identity in the
+        learned components)."""
         key = z.tobytes()
         if key in self.cache:
             return self.cache[key]
         w, learned = self._split(z, chart)
         x, D = chart.point(w)
-        out: tuple[float, FloatArray, float, FloatArray]
-        fail = (PENALTY, np.zeros_like(z), PENALTY, np.zeros_like(z))
+        n = self.problem.plant.n
+        out: _Run
+        fail = _Run(PENALTY, np.zeros_like(z), np.full(n, PENALTY), np.zeros((n, z.size)))
         if x is None or D is None:
             out = fail
             self._misses += 1
@@ -182,9 +195,8 @@ class _Pass:
                 dr = res.S[-1][:, :len(self.params)].copy()  # (n, P)
                 for j, i in enumerate(self.learn_idx):
                     dr[i, k + j] -= 1.0
-                g_cl = 2.0 * (r @ dr)
-                out = (value, np.concatenate([grad[:k] @ D, grad[k:]]), float(r @ r),
-                       np.concatenate([g_cl[:k] @ D, g_cl[k:]]))
+                out = _Run(value, np.concatenate([grad[:k] @ D, grad[k:]]), r,
+                           np.hstack([dr[:, :k] @ D, dr[:, k:]]))
                 if self._feasible(theta) and (self.best is None or value < self.best[0]) \
                         and self._closed(float(r @ r)) and self._stable(x, learned) \
                         and (self.check is None or not self.check.worst(theta, self.masks, 1)
@@ -197,11 +209,31 @@ class _Pass:
         return self.closure_max is None or closure_sq <= self.closure_max ** 2
 
     def _closure_constraint(self, chart: _Chart) -> dict:
-        """``1 - closure^2 / closure_max^2 >= 0``, exact gradient from the task's run."""
+        """``|x_i(T) - x0_i| <= closure_max / sqrt(n)`` for every state (two rows each), so
+        that ``closure <= closure_max``; exact gradients from the task's run.  Per component,
+        not on ``closure^2``: the linearised rows are then a Newton step onto the closed
+        orbits, where the linearised squared norm only halves the closure per iteration."""
         assert self.closure_max is not None
-        c2 = self.closure_max ** 2
-        return {"type": "ineq", "fun": lambda z: 1.0 - self._run(z, chart)[2] / c2,
-                "jac": lambda z: -self._run(z, chart)[3] / c2}
+        n = self.problem.plant.n
+        g = self.closure_max / math.sqrt(n)
+
+        def fun(z: FloatArray) -> FloatArray:
+            r = self._run(z, chart).r
+            return np.concatenate([1.0 - r / g, 1.0 + r / g])
+
+        def jac(z: FloatArray) -> FloatArray:
+            dr = self._run(z, chart).dr
+            return np.vstack([-dr / g, dr / g])
+
+        return {"type": "ineq", "fun": fun, "jac": jac}
+
+    def _task_constraint(self, chart: _Chart) -> dict:
+        """``1 - J_task / task_max >= 0``, exact gradient: it keeps a closure pass from
+        closing the orbit by collapsing it (into ``x0`` held as an equilibrium, say)."""
+        assert self.task_max is not None
+        t = self.task_max
+        return {"type": "ineq", "fun": lambda z: 1.0 - self._run(z, chart).task / t,
+                "jac": lambda z: -self._run(z, chart).grad / t}
 
     def _feasible(self, theta: FloatArray) -> bool:
         return all(v >= -1e-9 for v in self._inequalities(theta)[0])
@@ -349,6 +381,8 @@ class _Pass:
                 constraints.append(self._stability_constraint(chart))
             if self.closure_max is not None:
                 constraints.append(self._closure_constraint(chart))
+                if self.task_max is not None:
+                    constraints.append(self._task_constraint(chart))
             if constraints:
                 kwargs["constraints"] = constraints
             before = self.best[0] if self.best is not None else math.inf
@@ -394,8 +428,8 @@ class _Pass:
 
 def _pass(evaluator: Evaluator, v0: np.ndarray, config: Any,
           progress: Progress | None, label: str, rho_max: float | None = None,
-          max_iter: int | None = None, closure_max: float | None = None
-          ) -> tuple[Evaluation, int, int]:
+          max_iter: int | None = None, closure_max: float | None = None,
+          task_max: float | None = None) -> tuple[Evaluation, int, int]:
     problem = evaluator.local
     n_active = int(np.count_nonzero(problem.genome.decode(v0)[1]))
     rho = rho_max if n_active <= RHO_MAX_ACTIVE else None
@@ -404,7 +438,7 @@ def _pass(evaluator: Evaluator, v0: np.ndarray, config: Any,
     check = DampingCheck(problem) if imposes_damping(problem) else None
     for _ in range(ROUNDS):  # R_d >= 0 on the region: the worst points added, again
         run = _Pass(problem, v0, config, progress, label, rho, max_iter, closure_max, added,
-                    check)
+                    check, task_max)
         theta, learned = run.run()
         iterations += run.iterations
         simulations += run.simulations

@@ -21,6 +21,8 @@ log = logging.getLogger("pyidapbc.refine")
 CLOSURE_STEP = 0.1
 #: ... in at most this many passes per round
 CLOSURE_PASSES = 6
+#: without ``max_task``, a closure pass keeps J_task within this factor of the task pass's
+CLOSURE_TASK_FACTOR = 2.0
 #: removals the sparse refinement tries (each refined) before it stops at a good design
 BACKTRACK = 3
 
@@ -142,11 +144,16 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
         not close, passes with the closure constraint tightened by CLOSURE_STEP per pass
         (by 2 after a pass that does not reach it, unless that is the same goal) down to
         closure_max (continuation: SLSQP seldom finds the final feasible set from a far
-        start; a pass that finds no feasible point returns its start)."""
+        start; a pass that finds no feasible point returns its start).  The closure passes
+        also keep ``J_task <= max_task`` (without it: CLOSURE_TASK_FACTOR times the task
+        pass's), or they close the orbit by collapsing it: into ``x0`` held as an
+        equilibrium, say, trivially closed and far from the task."""
         e, nit, ns = _pass(evaluator, v, config, progress, label, thresholds.rho_max, it_cap)
         counts["iterations"] += nit
         counts["evaluations"] += ns
         cmax = thresholds.closure_max
+        task_max = thresholds.max_task if thresholds.max_task is not None \
+            else CLOSURE_TASK_FACTOR * e.objectives["task"]
         step, misses = CLOSURE_STEP, 0
         for _ in range(CLOSURE_PASSES):
             closure = e.metrics.get("closure", math.inf)
@@ -154,7 +161,7 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                 break
             goal = max(cmax, step * closure)
             c, nit, ns = _pass(evaluator, e.vector, config, progress, label, thresholds.rho_max,
-                               it_cap, goal)
+                               it_cap, goal, task_max)
             counts["iterations"] += nit
             counts["evaluations"] += ns
             log.debug("sparse: closure pass to %.3g from %.3g: %.3g after %d iterations", goal,
@@ -171,6 +178,7 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
 
     e = refined(v)
     rounds = 1
+    deferred: set[int] = set()  # terms whose removal was refined and not taken
     while not e.failed and rounds < max_rounds:
         path.append(e)
         theta, masks, learned = genome.decode(e.vector)
@@ -185,6 +193,8 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
         k = max(1, excess // 2)
         order = [i for i in np.argsort(term_scores(problem, np.where(masks, theta, 0.0)))
                  if masks[i]]
+        # a removal not taken before is tried after the others: it seldom works one term on
+        order = [i for i in order if i not in deferred] + [i for i in order if i in deferred]
         # removals to try: the weakest k, then single terms from the weakest up; once the
         # design is good, a removal whose refinement is not good is undone and the next one
         # tried (at most BACKTRACK), so that pruning never trades a good design for a bad one
@@ -209,6 +219,8 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                 nxt = cand
                 break
             tried.append(cand)
+            if len(drop) == 1:
+                deferred.update(drop)
             tries += 1
             if tries >= BACKTRACK or rounds >= max_rounds:
                 break
