@@ -186,6 +186,30 @@ def test_sparse_path_closes_orbits_without_collapse_and_defers_rejected_removals
         rejected |= {t[1] for t in level if not t[2]}
 
 
+def test_report_says_when_the_corrected_orbit_exceeds_rho_max(tmp_path):
+    """rho is imposed at the learned x(0); the corrected orbit's multiplier can sit just
+    above rho_max (a helper's trial: 0.94017 against 0.94), and the report says so."""
+    from pyidapbc.report.sections import _stability
+
+    def report(mu: float) -> str:
+        class R:
+            dir = tmp_path
+            kind = "orbit"
+            summary = {"designs": {"thresholds": {"rho_max": 0.94}},
+                       "analysis": {"horizon": 1.0, "stability": "orbitally stable",
+                                    "floquet_multipliers": [[1.0, 0.0], [0.93, 0.0]],
+                                    "corrected_orbit": {
+                                        "T": 1.0, "x0": {"q": 0.2},
+                                        "stability": "orbitally stable",
+                                        "floquet_multipliers": [[0.7, 0.0], [1.0, 0.0],
+                                                                [mu, 0.0]]}}}
+
+        return "\n".join(_stability(R))
+
+    assert "exceeds rho_max = 0.94" in report(0.94017) and "0.94017" in report(0.94017)
+    assert "exceeds rho_max" not in report(0.9399)
+
+
 def test_thresholds_meets():
     from pyidapbc.search.problem import Evaluation
 

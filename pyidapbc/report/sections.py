@@ -205,6 +205,15 @@ def _stability(results: Results) -> list[str]:
                 ("stability", f"**{c.get('stability')}**")]
         lines += ["Corrected orbit (differential correction, Newton shooting on (x(0), T)):",
                   "", *_table(rows, ("", "value"))]
+        rho_max = ((results.summary.get("designs") or {}).get("thresholds") or {}).get("rho_max")
+        mus = [complex(*m) for m in c.get("floquet_multipliers") or [] if None not in m]
+        if rho_max is not None and len(mus) > 1:
+            mus.remove(min(mus, key=lambda m: abs(m - 1.0)))  # the trivial one, along the flow
+            worst = max(abs(m) for m in mus)
+            if worst > rho_max:
+                lines += [f"**The corrected orbit's largest non-trivial multiplier, "
+                          f"{worst:.5f}, exceeds rho_max = {rho_max:g}**: rho is imposed at the "
+                          "learned x(0), whose orbit closes only to closure_max.", ""]
     return lines
 
 
