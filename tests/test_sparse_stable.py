@@ -201,6 +201,7 @@ def test_report_says_when_the_corrected_orbit_exceeds_rho_max(tmp_path):
                                     "corrected_orbit": {
                                         "T": 1.0, "x0": {"q": 0.2},
                                         "stability": "orbitally stable",
+                                        "trivial_multiplier": [1.0, 0.0],
                                         "floquet_multipliers": [[0.7, 0.0], [1.0, 0.0],
                                                                 [mu, 0.0]]}}}
 

@@ -20,11 +20,16 @@ from .conftest import ROOT
 STUDIES = ROOT / "studies"
 
 
+def shipped_study(base: str) -> str:
+    """The text of a shipped study with absolute plant paths (to be written elsewhere)."""
+    text = (STUDIES / f"{base}.toml").read_text()
+    return text.replace('"../fmus/', f'"{ROOT}/fmus/').replace('"../models/', f'"{ROOT}/models/')
+
+
 def small_study(tmp_path: Path, base: str = "regulation", population: int = 8,
                 generations: int = 3, refine: bool = False) -> Path:
     """A copy of a shipped study with absolute plant paths and a small search."""
-    text = (STUDIES / f"{base}.toml").read_text()
-    text = text.replace('"../fmus/', f'"{ROOT}/fmus/').replace('"../models/', f'"{ROOT}/models/')
+    text = shipped_study(base)
     lines = []
     for line in text.splitlines():
         key = line.split("=")[0].strip()
@@ -130,8 +135,7 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
 def test_no_good_design_is_said_loudly(tmp_path):
     """Thresholds no design meets (J_task <= 1e-4 on the orbit): the study says so on stderr,
     in run.log and in the report, and summary.json has no sparsest good design."""
-    text = (STUDIES / "orbit.toml").read_text()
-    text = text.replace('"../fmus/', f'"{ROOT}/fmus/').replace('"../models/', f'"{ROOT}/models/')
+    text = shipped_study("orbit")
     assert "\nmax_task = 0.01" in text
     study = tmp_path / "orbit.toml"
     study.write_text(text.replace("\nmax_task = 0.01", "\nmax_task = 1e-4"))

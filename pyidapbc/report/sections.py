@@ -207,8 +207,10 @@ def _stability(results: Results) -> list[str]:
                   "", *_table(rows, ("", "value"))]
         rho_max = ((results.summary.get("designs") or {}).get("thresholds") or {}).get("rho_max")
         mus = [complex(*m) for m in c.get("floquet_multipliers") or [] if None not in m]
-        if rho_max is not None and len(mus) > 1:
-            mus.remove(min(mus, key=lambda m: abs(m - 1.0)))  # the trivial one, along the flow
+        trivial = c.get("trivial_multiplier")  # the analysis's, by alignment with the flow
+        if rho_max is not None and trivial is not None and complex(*trivial) in mus \
+                and len(mus) > 1:
+            mus.remove(complex(*trivial))
             worst = max(abs(m) for m in mus)
             if worst > rho_max:
                 lines += [f"**The corrected orbit's largest non-trivial multiplier, "

@@ -115,7 +115,7 @@ class _Pass:
                  check: DampingCheck | None = None, task_max: float | None = None) -> None:
         self.problem, self.config, self.progress, self.label = problem, config, progress, label
         self.rho_max, self.closure_max = rho_max, closure_max
-        self.task_max = task_max if closure_max is not None else None
+        self.task_max = task_max  # imposed in closure passes only
         self.max_iter = int(max_iter if max_iter is not None else config.max_iter)
         self._rho_cache: dict[bytes, float] = {}
         genome = problem.genome
