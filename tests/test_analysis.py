@@ -14,6 +14,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from pyidapbc.analysis import (
+    NO_ORBIT,
     VERDICTS,
     analyze,
     closed_loop_field,
@@ -159,6 +160,7 @@ def test_differential_correction_failures_are_results(van_der_pol):
     damped = lambdify_field(sp.Matrix([y, -x - 0.5 * y]), [x, y])
     c = differential_correction(*damped, [1.0, 0.0], 6.0, fixed=1)
     assert not c.converged and "equilibrium" in c.message
+    assert c.equilibrium
     # x' = x^2 blows up at t = 1 < T
     blow_up = lambdify_field(sp.Matrix([x**2, -y]), [x, y])
     c = differential_correction(*blow_up, [1.0, 0.0], 2.0, fixed=1)
@@ -245,6 +247,10 @@ def test_analyze_a_seed_design_of_the_orbit_study():
                                    np.sort_complex(np.linalg.eigvals(M)), atol=1e-12)
         assert a["stability"] in VERDICTS and a["stability"] != "failed"
         c = a["corrected_orbit"]
+        # the seed's trajectory tends to an equilibrium (closure 0.23): no orbit, and the
+        # verdict says so instead of judging the multipliers (a helper's trial: "orbitally
+        # stable" above a corrected orbit that had failed at an equilibrium)
+        assert "equilibrium" in c["message"] and a["stability"] == NO_ORBIT
         assert set(c) >= {"x0", "T", "residual", "floquet_multipliers", "converged", "message"}
         assert list(c["x0"]) == names and c["fixed"] == "p" and c["x0"]["p"] == 0.0
         if c["converged"]:

@@ -191,10 +191,11 @@ def test_report_says_when_the_corrected_orbit_exceeds_rho_max(tmp_path):
     above rho_max (a helper's trial: 0.94017 against 0.94), and the report says so."""
     from pyidapbc.report.sections import _stability
 
-    def report(mu: float) -> str:
+    def report(mu: float, learn: dict | None = None) -> str:
         class R:
             dir = tmp_path
             kind = "orbit"
+            task = {"learn_x0": {"Q": [0.0, 1.5]} if learn is None else learn}
             summary = {"designs": {"thresholds": {"rho_max": 0.94}},
                        "analysis": {"horizon": 1.0, "stability": "orbitally stable",
                                     "floquet_multipliers": [[1.0, 0.0], [0.93, 0.0]],
@@ -209,6 +210,8 @@ def test_report_says_when_the_corrected_orbit_exceeds_rho_max(tmp_path):
 
     assert "exceeds rho_max = 0.94" in report(0.94017) and "0.94017" in report(0.94017)
     assert "exceeds rho_max" not in report(0.9399)
+    # "learned" only when the study learns initial states (a helper's trial)
+    assert "At the learned x(0) over T" in report(0.9) and "At x(0) over T" in report(0.9, {})
 
 
 def test_thresholds_meets():

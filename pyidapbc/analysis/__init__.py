@@ -47,6 +47,7 @@ from .orbit import (  # noqa: F401 - re-exported
     FAILED,
     MAX_STEPS,
     NEUTRAL,
+    NO_ORBIT,
     STABLE,
     UNSTABLE,
     VERDICTS,
@@ -70,6 +71,7 @@ from .orbit import (  # noqa: F401 - re-exported
 )
 
 __all__ = [
+    "NO_ORBIT",
     "VERDICTS",
     "Correction",
     "Drift",
@@ -110,7 +112,8 @@ def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
     paper): ``monodromy`` ``M = Phi(T)``, ``floquet_multipliers`` ``[[re, im]]`` (decreasing
     modulus), ``trivial_multiplier`` with ``trivial_alignment`` (|cos| between its
     eigenvector and ``F(x0)``), ``stability`` (one of :data:`VERDICTS`;
-    ``"failed"`` if the integration failed); ``corrected_orbit`` from
+    ``"failed"`` if the integration failed, :data:`NO_ORBIT` if the correction below ends at
+    an equilibrium); ``corrected_orbit`` from
     :func:`differential_correction` with the study's momentum state fixed (``p(0)``);
     ``metrics``: ``closure`` ``||x(T) - x0||`` and ``period_drift`` over ``n_periods``.
     ``forms``: the design's closed forms (:meth:`pyidapbc.design.Design.closed_forms`) when
@@ -135,6 +138,8 @@ def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
                 "trivial_alignment": None, "stability": FAILED}
     fixed = _phase_index(problem, F0)
     c = differential_correction(field_, Df, x0, T, fixed=fixed)
+    if c.equilibrium and out["stability"] != FAILED:
+        out["stability"] = NO_ORBIT  # multipliers of a trajectory into an equilibrium
     out["corrected_orbit"] = {
         "converged": c.converged,
         "message": c.message,

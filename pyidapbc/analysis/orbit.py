@@ -30,7 +30,10 @@ Field = Callable[[FloatArray], FloatArray]
 
 STABLE, UNSTABLE, NEUTRAL, FAILED = ("orbitally stable", "unstable", "neutral/inconclusive",
                                      "failed")
-VERDICTS = (STABLE, UNSTABLE, NEUTRAL, FAILED)
+#: the verdict at x0 when the differential correction ends at an equilibrium: the
+#: trajectory from x0 tends to it, and no orbit is near for the multipliers to belong to
+NO_ORBIT = "no orbit (tends to an equilibrium)"
+VERDICTS = (STABLE, UNSTABLE, NEUTRAL, FAILED, NO_ORBIT)
 MAX_STEPS = 20_000  # integrator steps per integration: a smooth orbit needs a few hundred
 
 
@@ -273,6 +276,7 @@ class Correction:
     floquet: Floquet | None = None  # at the corrected orbit (converged only)
     monodromy: FloatArray | None = None
     history: list[float] = dataclasses.field(default_factory=list)  # residual before each step
+    equilibrium: bool = False  # the Newton iteration ended at an equilibrium (a failure)
 
 
 def differential_correction(field: Field, Df: Field, x0: ArrayLike, T: float,
@@ -314,9 +318,10 @@ def differential_correction(field: Field, Df: Field, x0: ArrayLike, T: float,
         except ArithmeticError:
             return "nonfinite F(x(T))"
 
-    def fail(message: str) -> Correction:
+    def fail(message: str, equilibrium: bool = False) -> Correction:
         res = hist[-1] if hist else math.nan
-        return Correction(False, x, T, res, it, fixed, message, history=hist)
+        return Correction(False, x, T, res, it, fixed, message, history=hist,
+                          equilibrium=equilibrium)
 
     hist: list[float] = []
     it = 0
@@ -358,7 +363,7 @@ def differential_correction(field: Field, Df: Field, x0: ArrayLike, T: float,
     F0 = field(x)
     if float(np.linalg.norm(F0)) * T <= 100 * tol:
         return fail(f"converged to an equilibrium (||F(x0)|| = {np.linalg.norm(F0):.3g}), "
-                    "not an orbit")
+                    "not an orbit", equilibrium=True)
     return Correction(True, x, T, hist[-1], it, fixed, "converged", floquet(M, F0), M, hist)
 
 

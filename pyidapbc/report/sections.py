@@ -184,7 +184,8 @@ def _stability(results: Results) -> list[str]:
     if not a:
         return []  # regulation: the certificate section says it
     lines = ["## Stability", "",
-             f"At the learned x(0) over T = {a.get('horizon')} s (the near-periodic orbit): "
+             f"At {'the learned ' if results.task.get('learn_x0') else ''}x(0) over T = "
+             f"{a.get('horizon')} s (the near-periodic orbit): "
              f"multipliers {_mu(a.get('floquet_multipliers', []))}; verdict "
              f"**{a.get('stability')}**.", ""]
     M = a.get("monodromy")

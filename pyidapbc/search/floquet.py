@@ -24,8 +24,10 @@ def rho_gradient(M: FloatArray, flow: FloatArray, x0: FloatArray,
     ``d mu / dp = u (dM/dp) v`` and ``d|mu| = Re(conj(mu) d mu) / |mu|``.  ``(dM/dp) v =
     d/dx0 (dx(T)/dp) v`` is the central difference of ``sensitivities(x0')`` (``dx(T)/dp``,
     ``(n, P)``, from a run started at ``x0'``) at ``x0 +- h v`` for the real and imaginary
-    parts of the unit ``v``: two or four runs, whatever ``P``.  None when a run fails or
-    ``M`` has no non-trivial multiplier."""
+    parts of the unit ``v``: two or four runs, whatever ``P``.  None when a run fails, the
+    flow is zero (an equilibrium) or ``M`` has no non-trivial multiplier."""
+    if not np.linalg.norm(flow) > 0.0:
+        return None  # x0 is an equilibrium: no trivial multiplier to tell apart
     mu, V = np.linalg.eig(M)
     cos = np.abs(V.conj().T @ flow) / (np.linalg.norm(V, axis=0) * np.linalg.norm(flow))
     rest = [i for i in range(mu.size) if i != int(np.argmax(cos))]

@@ -315,10 +315,11 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                          "FMU loop", LONG_PERIODS, extra["long_run"]["fmu_loop"]["final"] or
                          math.nan, extra["long_run"]["fmu_loop"]["relative"] or math.nan)
                 phases["analysis"] = {"seconds": time.perf_counter() - t0}
-                log.info("analysis: multipliers %s (%s); corrected orbit T=%s residual=%s "
+                log.info("analysis: multipliers %s (%s); corrected orbit: %s, T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],
-                         a["stability"], a["corrected_orbit"]["T"],
-                         a["corrected_orbit"]["residual"], time.perf_counter() - t0)
+                         a["stability"], a["corrected_orbit"]["message"],
+                         a["corrected_orbit"]["T"], a["corrected_orbit"]["residual"],
+                         time.perf_counter() - t0)
             extra["seconds"] = time.perf_counter() - t_start
             _enter("summary")
             t0 = time.perf_counter()
