@@ -103,6 +103,25 @@ def exact_regulation_design(parameters: dict[str, float], q_star: float = 0.3,
     return TargetSystem.from_sympy(library, sp.expand(H_d), J_d, R_d, symbols=[q, p, Q]), Q_star
 
 
+@pytest.fixture(scope="module")
+def orbit():
+    """The orbit study's problem and its seed design, evaluated with rho."""
+    from pyidapbc.builder import build_problem
+    from pyidapbc.config import load_study
+
+    problem = build_problem(load_study(ROOT / "studies" / "orbit.toml"))
+    seed = problem.seed_vectors(2, np.random.default_rng(0))[0]
+    yield problem, problem.evaluate(seed, stability=True)
+    problem.close()
+
+
+class Local:
+    """A stand-in for :class:`pyidapbc.search.evaluator.Evaluator`: this process only."""
+
+    def __init__(self, problem):  # noqa: ANN001
+        self.local = problem
+
+
 @pytest.fixture(scope="session")
 def quick_orbit_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One ``--quick`` orbit study per test session (results folder), run headless."""

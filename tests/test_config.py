@@ -372,6 +372,12 @@ BAD = [
         "refine.select[1]",
         "needs 'matching'",
     ),
+    ("sparse-path-unknown", _set("refine.sparse_paths", ["refit", "fast"]),
+     "refine.sparse_paths[1]", "plain, refit"),
+    ("sparse-paths-empty", _set("refine.sparse_paths", []), "refine.sparse_paths",
+     "at least 1"),
+    ("sparse-paths-twice", _set("refine.sparse_paths", ["plain", "plain"]),
+     "refine.sparse_paths[1]", "duplicate"),
     ("refine-method", _set("refine.method", "BFGS"), "refine.method",
      "unknown value 'BFGS' (expected one of: SLSQP)"),
     ("refine-lbfgs", _set("refine.method", "L-BFGS-B"), "refine.method", "expected one of: SLSQP"),
@@ -475,6 +481,11 @@ def test_quick_shrinks_the_run(name: str) -> None:
         s.search.model_copy(update={"population": 0, "generations": 0})
     assert s == load_study(STUDIES / f"{name}.toml")
     assert q.quick() == q
+    # the plain sparse path only: at 5 iterations per pass the refit path finds no good design
+    assert s.refine.sparse_paths == ("refit", "plain") and q.refine.sparse_paths == ("plain",)
+    refit_only = s.model_copy(update={"refine": s.refine.model_copy(
+        update={"sparse_paths": ("refit",)})})
+    assert refit_only.quick().refine.sparse_paths == ("refit",)  # kept: nothing to run else
 
 
 @pytest.mark.parametrize("name", ["regulation", "orbit"])

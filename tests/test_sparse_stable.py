@@ -17,27 +17,11 @@ from pyidapbc.analysis import (
     long_run,
     monodromy,
 )
-from pyidapbc.builder import build_problem
 from pyidapbc.search.problem import floquet_radius
 from pyidapbc.search.refine import _Pass
 from pyidapbc.search.sparse import Thresholds, free_terms, sparsify, term_scores
 
-from .conftest import ROOT
-
-
-@pytest.fixture(scope="module")
-def orbit():
-    from pyidapbc.config import load_study
-
-    problem = build_problem(load_study(ROOT / "studies" / "orbit.toml"))
-    seed = problem.seed_vectors(2, np.random.default_rng(0))[0]
-    yield problem, problem.evaluate(seed, stability=True)
-    problem.close()
-
-
-class _Local:
-    def __init__(self, problem):  # noqa: ANN001
-        self.local = problem
+from .conftest import Local
 
 
 def test_floquet_radius_skips_the_flow_direction():
@@ -140,7 +124,7 @@ def test_sparsify_respects_max_terms_and_keeps_matching(orbit):
         prune_threshold = 1e-4
         max_iter = 3
 
-    r = sparsify(_Local(problem), e, Cfg, th, grow=False, max_rounds=8, max_iter=3)
+    r = sparsify(Local(problem), e, Cfg, th, grow=False, max_rounds=8, max_iter=3)
     assert r.path
     terms = [p.objectives["complexity"] for p in r.path]
     assert all(b < a for a, b in zip(terms, terms[1:], strict=False))  # pruning goes down
@@ -155,7 +139,7 @@ def test_sparsify_respects_max_terms_and_keeps_matching(orbit):
 
 def test_sparse_path_closes_orbits_without_collapse_and_defers_rejected_removals(orbit,
                                                                                   caplog):
-    """The orbit study's sparse refinement at --quick's 5 iterations per pass reaches a good
+    """The orbit study's plain sparse path (--quick's) at 5 iterations per pass reaches a good
     design (before: closure passes drove the designs into x0 held as an equilibrium, J_task
     about 4, and no design was good), and a single removal refined and not taken is tried
     after the others at the next level (before: the weakest term's removal failed at every
@@ -172,7 +156,7 @@ def test_sparse_path_closes_orbits_without_collapse_and_defers_rejected_removals
         max_iter = 5
 
     with caplog.at_level(logging.DEBUG, logger="pyidapbc.refine"):
-        r = sparsify(_Local(problem), e, Cfg, th, max_iter=5)
+        r = sparsify(Local(problem), e, Cfg, th, max_iter=5, refit=False, candidates=1)
     assert r.best is not None and th.meets(r.best)
     assert r.best.objectives["task"] <= 0.01 and r.best.objectives["complexity"] <= 15
     tries = [(int(m[1]), m[2], "(good)" in rec.getMessage()) for rec in caplog.records

@@ -126,6 +126,10 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
         assert good["closure"] <= 1e-5 and good["matching"] <= 1e-8
         assert sel["n_terms"] == good["n_terms"]
         assert sel["objectives"]["task"] == pytest.approx(good["task"])
+        # --quick follows the plain sparse path only, and the report says which path it was
+        assert {r["path"] for r in s["designs"]["sparse_path"]} == {"plain"}
+        assert "Sparse refinement, plain path (prune, match again, refine)" in \
+            (out / "report.md").read_text()
     if base == "orbit":  # --quick: the long Ecos run at the first of output.long_run_steps
         runs = json.loads((out / "export" / "long_run.json").read_text())
         assert [r["step"] for r in runs["cosim"]] == [1e-3]

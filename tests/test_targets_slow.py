@@ -36,6 +36,8 @@ def test_orbit_targets(tmp_path):
     assert sel["metrics"]["mean_eta_sq"] <= 1e-8
     assert sel["metrics"]["closure"] <= 1e-3
     assert len(sel["floquet_multipliers"]) == 3
+    # issue 14: no worse than the design at its filing (10 terms, J_task 0.005007)
+    assert sel["n_terms"] <= 10 and sel["objectives"]["task"] <= 0.005007
 
 
 def test_inertia_wheel_pendulum_is_certified_and_beats_the_analytic_design(tmp_path):

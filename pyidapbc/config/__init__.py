@@ -26,6 +26,7 @@ from __future__ import annotations
 from .checks import available_memory, check_machine, cores, memory_estimate
 from .doc import reference
 from .fmuinfo import FmuInfo
+from .refine import RefineConfig
 from .schema import ConfigWarning, Study, load_study
 from .sections import (
     ALGORITHMS,
@@ -38,7 +39,6 @@ from .sections import (
     PlantConfig,
     PolynomialDictionary,
     ReferenceConfig,
-    RefineConfig,
     SearchConfig,
     SimulationConfig,
     SympyDictionary,

@@ -24,6 +24,7 @@ from pydantic import (
 from ..errors import ConfigError, deferred_signals
 from .errors import to_config_error
 from .fields import Ctx, Default, Text, ctx_of, fail
+from .refine import RefineConfig
 from .sections import (
     CertificateConfig,
     DictionaryConfig,
@@ -31,7 +32,6 @@ from .sections import (
     PlantConfig,
     PolynomialDictionary,
     ReferenceConfig,
-    RefineConfig,
     SearchConfig,
     Section,
     SimulationConfig,
@@ -169,7 +169,9 @@ class Study(Section):
     # -- copies --------------------------------------------------------------------------------
     def quick(self) -> Study:
         """A copy for smoke runs (``--quick``): at most 8 individuals, 2 generations,
-        5 refinement iterations (also per sparse pass), the long co-simulation run at the
+        5 refinement iterations (also per sparse pass), the plain sparse path only (if it is
+        one of ``refine.sparse_paths``: at 5 iterations per pass the refit path was measured
+        to find no good design where the plain one did), the long co-simulation run at the
         first step of ``output.long_run_steps`` only, written to ``<output.dir>-quick``
         (idempotent)."""
         out = self.output.dir
@@ -179,7 +181,10 @@ class Study(Section):
                                            "generations": min(s.generations,
                                                               QUICK_GENERATIONS)}),
             "refine": r.model_copy(update={"max_iter": min(r.max_iter, QUICK_MAX_ITER),
-                                           "sparse_iter": min(r.sparse_iter, QUICK_MAX_ITER)}),
+                                           "sparse_iter": min(r.sparse_iter, QUICK_MAX_ITER),
+                                           "sparse_paths": tuple(
+                                               p for p in r.sparse_paths if p == "plain")
+                                           or r.sparse_paths}),
             "output": self.output.model_copy(update={
                 "dir": out if out.name.endswith("-quick") else out.with_name(out.name + "-quick"),
                 "long_run_steps": self.output.long_run_steps[:1]}),

@@ -47,13 +47,10 @@ from .fmuinfo import FmuInfo, read_fmu
 
 ALGORITHMS = ("nsga2", "nsga3", "moead", "age")
 ObjectiveName = Literal["task", "matching", "complexity"]
-SelectName = Literal["best_matching", "best_task", "knee"]
 OBJECTIVES: tuple[ObjectiveName, ...] = ("task", "matching", "complexity")
-SELECT: tuple[SelectName, ...] = ("best_matching", "best_task", "knee")
 Finite = Annotated[float, Num()]
 Algorithm = Literal["nsga2", "nsga3", "moead", "age"]
 Objective = Annotated[ObjectiveName, OneOf()]
-Selection = Annotated[SelectName, OneOf()]
 FigureFormat = Literal["png", "svg", "pdf"]
 FIGURE_FORMATS = get_args(FigureFormat)
 FigureType = Annotated[FigureFormat, OneOf()]
@@ -406,44 +403,6 @@ class SearchConfig(Section):
         from .checks import cores
 
         return self.workers or cores()
-
-
-class RefineConfig(Section):
-    """``[refine]``: local gradient refinement of selected Pareto solutions."""
-
-    enabled: Annotated[bool, Flag(), Field(description="refine selected designs")] = True
-    select: Annotated[tuple[Selection, ...], distinct(
-        "strings from: " + ", ".join(SELECT), at_least=1, options=SELECT), Field(
-        description="which Pareto designs to refine")] = ("best_matching", "knee")
-    method: Annotated[Literal["SLSQP"], OneOf(), Field(
-        description="SLSQP in a chart of the exactly matched designs, exact gradients (the only "
-        "method: it takes the Hessian, damping and box inequalities)")] = "SLSQP"
-    eps_matching: Annotated[float, Num(0.0, lo_open=True), Field(
-        description="matching tolerance J_mc <= eps_matching")] = 1e-4
-    prune_threshold: Annotated[float, Num(0.0), Field(
-        description="|xi| below this is set to zero")] = 1e-4
-    max_iter: Annotated[int, Int(1), Field(
-        description="SLSQP iterations per pass: a design is refined in up to two passes "
-        "(before and after pruning), each repeated with more points where R_d >= 0 is "
-        "imposed and SLSQP left the region's R_d negative")] = 100
-    max_task: Annotated[float | None, Num(0.0, lo_open=True), Field(
-        description="a good design of the sparse refinement has J_task <= max_task; unset: "
-        "any")] = None
-    sparse_iter: Annotated[int, Int(1), Field(
-        description="SLSQP iterations per pass of the sparse refinement (each pruning round "
-        "has one to three passes), at most max_iter")] = 40
-    fd_step: Annotated[float | None, Field(
-        description="no longer used (the refinement's gradients are exact); accepted with a "
-        "warning")] = None
-
-    @field_validator("fd_step")
-    @classmethod
-    def _unused(cls, v: float | None, info: ValidationInfo) -> float | None:
-        if v is not None:
-            ctx_of(info).warnings.append((
-                "refine.fd_step", "no longer used (the refinement's gradients are exact, no "
-                "finite differences): remove it"))
-        return v
 
 
 class CertificateConfig(Section):

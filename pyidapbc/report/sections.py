@@ -268,10 +268,20 @@ def _designs(results: Results) -> list[str]:
         lines += ["**No design meets these thresholds: the selected design is the best-ranked "
                   "candidate and does NOT meet them.**", ""]
     path = d.get("sparse_path") or []
-    if path:
-        lines += ["Sparse refinement (prune, match again, refine), round by round:", ""]
-        lines += _table([row("good" if r.get("good") else "", r) for r in path], header)
+    names = list(dict.fromkeys(r.get("path", "refit") for r in path))
+    for k, name in enumerate(names):
+        what = SPARSE_PATHS.get(name, name)
+        lines += [f"Sparse refinement, {name} path (prune, {what}match again, refine), round "
+                  "by round:" if k == 0 else f"No design of the {names[k - 1]} path is good, "
+                  f"so the {name} path ({what}match again, refine) was followed from the same "
+                  "start:", ""]
+        lines += _table([row("good" if r.get("good") else "", r) for r in path
+                         if r.get("path", "refit") == name], header)
     return lines
+
+
+#: what each path of the sparse refinement does after a removal (pyidapbc.search.sparse)
+SPARSE_PATHS = {"refit": "refit the free terms along the trajectory, ", "plain": ""}
 
 
 def _long_run(results: Results) -> list[str]:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,10 @@ CLOSURE_PASSES = 6
 CLOSURE_TASK_FACTOR = 2.0
 #: removals the sparse refinement tries (each refined) before it stops at a good design
 BACKTRACK = 3
+#: once the design is good, the first this many good removals of a level are refined and
+#: the one with the lowest J_task is taken (the first good one alone was measured to end
+#: one term later on the orbit study: 11 terms against 10)
+CANDIDATES = 2
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,8 @@ class Sparsified:
     best: Evaluation | None
     iterations: int
     evaluations: int
+    #: the path of :func:`sparse_paths` each design of ``path`` is on ("refit", "plain")
+    names: list[str] = field(default_factory=list)
 
 
 def free_terms(problem: DesignProblem, theta: FloatArray, masks: np.ndarray) -> np.ndarray:
@@ -112,19 +119,53 @@ def term_scores(problem: DesignProblem, theta: FloatArray) -> FloatArray:
     return np.abs(theta) * scale
 
 
+def refit_free_terms(problem: DesignProblem, X: FloatArray, theta: FloatArray,
+                     masks: np.ndarray, keep: np.ndarray, free: np.ndarray) -> FloatArray:
+    """``theta`` without the terms ``masks & ~keep``, the kept :func:`free_terms` refit by
+    linear least squares so that ``f_d = (J_d - R_d) grad H_d`` [eq. pHdes] on the states
+    ``X`` (the closed-loop trajectory) changes as little as possible (per state, relative
+    to its RMS): the refit of STLSQ after a threshold, for the coefficients the matching
+    does not see (the inner problem re-matches the others).  One Gauss-Newton step: exact
+    when the free terms are all in ``J_d``/``R_d`` or all in ``H_d`` (f_d is linear in
+    each)."""
+    tgt = problem.target
+    out = np.where(keep, theta, 0.0)
+    cols = np.flatnonzero(keep & free)
+    X = X[np.all(np.isfinite(X), axis=1)]
+    if cols.size == 0 or len(X) == 0:
+        return out
+    Phi, dPhi = tgt.library.evaluate(X), tgt.library.gradient(X)
+    tgt.theta, tgt.masks = np.where(masks, theta, 0.0), masks
+    f_old = tgt.evaluate_features(Phi, dPhi).f_d
+    tgt.theta, tgt.masks = out, keep
+    f_new = tgt.evaluate_features(Phi, dPhi).f_d
+    rms = np.sqrt(np.mean(f_old ** 2, axis=0))
+    w = 1.0 / np.maximum(rms, 1e-12 * max(float(np.max(rms)), 1e-300))
+    A = np.concatenate([tgt.h_map(Phi, dPhi), tgt.jr_jacobian(Phi, dPhi)], axis=2)[:, :, cols]
+    A = (A * w[None, :, None]).reshape(-1, cols.size)
+    b = ((f_old - f_new) * w).ravel()
+    out[cols] += np.linalg.lstsq(A, b, rcond=None)[0]
+    return np.clip(out, -problem.genome.bound, problem.genome.bound)
+
+
 def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: Thresholds,
              progress: Progress | None = None, label: str = "sparse", grow: bool = True,
-             max_rounds: int = 40, max_iter: int | None = None) -> Sparsified:
+             max_rounds: int = 40, max_iter: int | None = None, refit: bool = True,
+             candidates: int = CANDIDATES, first: Evaluation | None = None) -> Sparsified:
     """Fewest terms meeting ``thresholds``, by sequentially thresholded refinement (STLSQ
     with the closed loop in it): refine (SLSQP on the matched set with ``rho <= rho_max``),
     then remove the weakest terms (:func:`term_scores`; half the excess over
-    ``max_terms`` at a time, then one by one), match the pruned design again by the inner
-    problem, and refine again; a removal that loses the matching is retried on the next
-    weakest single term, up to the strongest, and once the design is good a removal whose
-    refinement is not good is undone and the next tried (at most :data:`BACKTRACK`; above
+    ``max_terms`` at a time, then one by one), refit the kept free terms along the
+    design's trajectory (:func:`refit_free_terms`; ``refit=False``: not), match the pruned
+    design again by the
+    inner problem, and refine again; a removal that loses the matching is retried on the
+    next weakest single term, up to the strongest; once the design is good, the first
+    ``candidates`` good removals are refined and the lowest J_task taken, and a removal
+    whose refinement is not good is undone and the next tried (at most :data:`BACKTRACK`; above
     ``max_terms``, where no design of the path is good yet, pruning then goes on from the
     removal closest to the thresholds, :meth:`Thresholds.shortfall`).
-    ``grow``: first switch on the :func:`free_terms` of the start."""
+    ``grow``: first switch on the :func:`free_terms` of the start.  ``first``: the
+    refinement of the (grown) start, made before (the first design of another path)."""
     problem = evaluator.local
     genome = problem.genome
     eps = config.eps_matching
@@ -176,7 +217,7 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                 break
         return e
 
-    e = refined(v)
+    e = first if first is not None else refined(v)
     rounds = 1
     deferred: set[int] = set()  # terms whose removal was refined and not taken
     while not e.failed and rounds < max_rounds:
@@ -195,17 +236,23 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                  if masks[i]]
         # a removal not taken before is tried after the others: it seldom works one term on
         order = [i for i in order if i not in deferred] + [i for i in order if i in deferred]
+        # the removals refit the kept free terms along this design's trajectory
+        X = problem.simulate(problem.set_design(e.vector)).x if refit else None
+        free = free_terms(problem, theta, masks) if refit else None
         # removals to try: the weakest k, then single terms from the weakest up; once the
         # design is good, a removal whose refinement is not good is undone and the next one
         # tried (at most BACKTRACK), so that pruning never trades a good design for a bad one
         nxt: Evaluation | None = None
         tries = 0
         tried: list[Evaluation] = []
+        good: list[Evaluation] = []  # good refined removals of this level
         for attempt in range(len(order) - k + 1):
             drop = order[:k] if attempt == 0 else [order[k - 1 + attempt]]
             keep = masks.copy()
             keep[drop] = False
-            pruned = problem.evaluate(genome.encode(np.where(keep, theta, 0.0), keep, learned))
+            th = refit_free_terms(problem, X, theta, masks, keep, free) \
+                if X is not None and free is not None else np.where(keep, theta, 0.0)
+            pruned = problem.evaluate(genome.encode(th, keep, learned))
             counts["evaluations"] += 1
             if not (pruned.feasible and pruned.objectives["matching"] <= eps):
                 continue  # the removal loses the matching
@@ -215,15 +262,22 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
                       [problem.target.param_names[i] for i in drop], cand.objectives["task"],
                       cand.metrics.get("rho", math.nan), cand.metrics.get("closure", math.nan),
                       " (good)" if thresholds.meets(cand, terms=False) else "")
-            if not cand.failed and (not good_now or thresholds.meets(cand, terms=False)):
+            if not cand.failed and not good_now:
                 nxt = cand
                 break
+            if not cand.failed and thresholds.meets(cand, terms=False):
+                good.append(cand)
+                if len(good) >= candidates or rounds >= max_rounds:
+                    break
+                continue
             tried.append(cand)
             if len(drop) == 1:
                 deferred.update(drop)
             tries += 1
             if tries >= BACKTRACK or rounds >= max_rounds:
                 break
+        if good:
+            nxt = min(good, key=lambda c: c.objectives["task"])
         if nxt is None and tried and thresholds.max_terms is not None \
                 and n > thresholds.max_terms:
             # above max_terms no design of the path is good yet: stopping would leave none,
@@ -242,3 +296,36 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     best = min(good, key=lambda e: (e.objectives["complexity"], e.objectives["task"])) \
         if good else None
     return Sparsified(path, best, iterations, evaluations)
+
+
+#: the paths of :func:`sparse_paths`: keyword arguments of :func:`sparsify`
+PATHS: dict[str, dict[str, Any]] = {"refit": {"refit": True, "candidates": CANDIDATES},
+                                    "plain": {"refit": False, "candidates": 1}}
+
+
+def sparse_paths(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: Thresholds,
+                 progress: Progress | None = None, label: str = "sparse",
+                 max_iter: int | None = None,
+                 paths: Sequence[str] = ("refit", "plain")) -> Sparsified:
+    """:func:`sparsify` from ``start`` along each of ``paths`` in turn (:data:`PATHS`), the
+    next one only when a path ends with no good design, all from the same refined start;
+    ``path`` holds every design of every path followed (``names`` says which).
+
+    ``refit``: the free terms are refit after each removal and the best of the first
+    :data:`CANDIDATES` good removals of a level taken; ``plain``: neither (the path before
+    the refit).  The paths are chaotic in their choices (a different first removal leads
+    elsewhere), and measured on the orbit study and two variants of it, neither is always
+    the better one: the refit path ends sparser (default study 10 terms against 11;
+    q* = 0.38: 12 against no good design; rho_max = 0.9: 10 against 11), the plain path
+    finds the only good design at --quick's 5 iterations per pass."""
+    out = Sparsified([], None, 0, 0)
+    for name in paths:
+        first = out.path[0] if out.path else None
+        r = sparsify(evaluator, start, config, thresholds, progress, label,
+                     max_iter=max_iter, first=first, **PATHS[name])
+        out = Sparsified(out.path + r.path, r.best, out.iterations + r.iterations,
+                         out.evaluations + r.evaluations, out.names + [name] * len(r.path))
+        if r.best is not None:
+            break
+        log.debug("sparse: no good design on the %s path", name)
+    return out

@@ -110,15 +110,15 @@ def _sparse_run(problem: Any, refine: Any, thresholds: Any, seed: int, max_iter:
     import numpy as np
 
     from ..search.evaluator import Evaluator
-    from ..search.sparse import sparsify
+    from ..search.sparse import sparse_paths
 
     t0 = time.perf_counter()
     seeds = problem.seed_vectors(2, np.random.default_rng(seed))
     if problem.seed_design() is None:
         return None, time.perf_counter() - t0
     start = problem.evaluate(seeds[0], stability=thresholds.rho_max is not None)
-    r = sparsify(Evaluator(problem), start, refine, thresholds, progress=progress,
-                 label="sparse", max_iter=max_iter)
+    r = sparse_paths(Evaluator(problem), start, refine, thresholds, progress=progress,
+                     label="sparse", max_iter=max_iter, paths=refine.sparse_paths)
     return r, time.perf_counter() - t0
 
 
@@ -151,7 +151,10 @@ class SparseJob:
             log.info("sparse refinement skipped: no search.seed_hamiltonian to start from")
             return None, seconds
         orbit = self.th.rho_max is not None or self.th.closure_max is not None
-        for e in r.path:
+        for i, e in enumerate(r.path):
+            if i and r.names[i] != r.names[i - 1]:
+                log.info("sparse: no good design on the %s path; the %s path from the same "
+                         "start:", r.names[i - 1], r.names[i])
             stability = (f", rho {e.metrics.get('rho', math.nan):.4g}, closure "
                          f"{e.metrics.get('closure', math.nan):.3g}") if orbit else ""
             log.info("sparse: %d terms, task %.4g, matching %.3g%s%s",
@@ -237,7 +240,8 @@ def _designs(study: Any, problem: Any, refined: dict, candidates: list, sparse: 
             out["best_task"]["certified"] = certified_as(checks, best)
     if sparse is not None:
         out["sparsest_good"] = _design_row(sparse.best) if sparse.best is not None else None
-        out["sparse_path"] = [_design_row(e) | {"good": th.meets(e)} for e in sparse.path]
+        out["sparse_path"] = [_design_row(e) | {"good": th.meets(e), "path": name}
+                              for e, name in zip(sparse.path, sparse.names, strict=True)]
     return out
 
 
