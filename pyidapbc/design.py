@@ -40,16 +40,32 @@ FloatArray = NDArray[np.float64]
 __all__ = ["Design", "DesignRun", "DesignView", "RefineOptions"]
 
 
+#: an eigenvalue of R_d(x(t)) counts as negative below -(this * rtol * the size of R_d's
+#: terms at x(t)): the run's states are exact only to the integration's error, and R_d of a
+#: design damping nothing on the orbit (R_d = c (H_d - H_d(x0)), exactly 0 there) is that
+#: error (a helper's trial: -4e-10 at rtol 1e-8, called "not positive semidefinite")
+PSD_NOISE = 100.0
+#: ... and at least below -PSD_TOL
+PSD_TOL = 1e-12
+
+
 @dataclass
 class DesignRun:
     """A design simulated over one horizon (the study's output grid) and ``n_periods``
-    horizons, with the smallest eigenvalue of R_d(x(t)) along the first."""
+    horizons, with the smallest eigenvalue of R_d(x(t)) along the first and what counts as
+    negative (``rd_tol``, :data:`PSD_NOISE`)."""
 
     one: ClosedLoopResult
     periods: ClosedLoopResult | None
     n_periods: int
     horizon: float
     rd_min_eig: FloatArray
+    rd_tol: FloatArray | float = PSD_TOL
+
+    @property
+    def rd_indefinite(self) -> NDArray[np.bool_]:
+        """Where R_d(x(t)) has an eigenvalue below ``-rd_tol`` (NaN samples: False)."""
+        return np.asarray(self.rd_min_eig < -np.asarray(self.rd_tol), dtype=bool)
 
     @property
     def eta_sq(self) -> FloatArray:
@@ -223,11 +239,20 @@ class Design:
                 periods = self.simulate(n_periods * T, n_periods * per + 1)
             ok = np.all(np.isfinite(one.x), axis=1)
             rd = np.full(len(one.t), np.nan)
+            tol = np.full(len(one.t), PSD_TOL)
             if ok.any():
                 self.load()
-                R = self.problem.target.R_d(one.x[ok])
+                tgt = self.problem.target
+                R = tgt.R_d(one.x[ok])
                 rd[ok] = np.linalg.eigvalsh(R).min(axis=1) if R.size else 0.0
-            self._cache[key] = DesignRun(one, periods, n_periods, T, rd)
+                # the size of R_d's terms: R_d of |coefficients| and |features|
+                size = tgt.copy()
+                size.theta = np.abs(tgt.theta)
+                Rs = size.R_d_features(np.abs(tgt.library.evaluate(one.x[ok])))
+                scale = np.max(np.abs(Rs), axis=(1, 2)) if Rs.size else 0.0
+                tol[ok] = np.maximum(PSD_TOL,
+                                     PSD_NOISE * self.problem.sim_options.rtol * scale)
+            self._cache[key] = DesignRun(one, periods, n_periods, T, rd, tol)
         return self._cache[key]
 
     def certify(self, options: Any = None) -> Any:

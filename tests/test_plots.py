@@ -231,3 +231,38 @@ def test_regulation_figures_speak_of_horizons_and_x_star(results_dir: Path, tmp_
     assert "one horizon" in text and "horizons" in text and "along the trajectory" in text
     assert not any("x(0) at t = kT" in labels for _, labels in regulation)
     assert any("x* (equilibrium)" in labels for _, labels in regulation)
+
+
+def test_rd_noise_floor_is_the_run_accuracy_times_the_size_of_R_d(results_dir: Path) -> None:
+    """An eigenvalue of R_d(x(t)) counts as negative only below -PSD_NOISE rtol times the
+    size of R_d's terms at x(t) (a helper's trial: R_d exactly 0 on the orbit, -4e-10 from
+    the integration, reported as "not positive semidefinite"); the report then says that the
+    negative values are the run's error, and a real negative eigenvalue is still reported."""
+    from pyidapbc.design import PSD_NOISE, PSD_TOL
+    from pyidapbc.report.sections import _damping
+    from pyidapbc.results import load_results
+
+    with load_results(results_dir) as results:
+        shown = results.shown()
+        run = shown.run
+        tgt = results.problem.target
+        X = run.one.x
+        Phi = np.abs(tgt.library.evaluate(X))
+        theta = np.abs(np.where(tgt.masks, tgt.theta, 0.0))
+        blocks = theta[tgt.R_d_slice].reshape(-1, Phi.shape[1])
+        size = np.max(Phi @ blocks.T, axis=1)  # diagonal R_d: the largest entry's terms
+        rtol = results.problem.sim_options.rtol
+        assert np.allclose(run.rd_tol, np.maximum(PSD_TOL, PSD_NOISE * rtol * size), rtol=1e-12)
+        assert np.max(run.rd_tol) > 1e-9  # far above the old absolute 1e-12
+
+        lam = run.rd_min_eig.copy()
+        run.rd_min_eig = np.where(np.arange(lam.size) % 2 == 0, -0.5 * run.rd_tol, 0.0)
+        text = "\n".join(_damping(results, shown))
+        assert "is positive semidefinite along the re-simulated orbit" in text
+        assert "the negative values are the run's error" in text
+        assert not run.rd_indefinite.any()
+        run.rd_min_eig = np.where(np.arange(lam.size) < 50, -2.0 * run.rd_tol, 1.0)
+        text = "\n".join(_damping(results, shown))
+        assert "**R_d is not positive semidefinite along the orbit**" in text
+        assert run.rd_indefinite.sum() == 50
+        run.rd_min_eig = lam

@@ -181,7 +181,7 @@ def draw_rd(ax: Axes, results: Results, design: Shown) -> None:
     t, lam = design.one.t, design.rd_min_eig
     ax.plot(t, lam, color="C4")
     ax.axhline(0.0, color="k", lw=0.8)
-    neg = lam < 0
+    neg = design.rd_indefinite  # below the run's accuracy
     if neg.any():
         ax.fill_between(t, 0, 1, where=neg, color="red", alpha=0.12,
                         transform=ax.get_xaxis_transform(), label="R_d indefinite")
@@ -312,7 +312,7 @@ def metrics_text(results: Results, design: Shown) -> str:
         r = (ref.get("learned_x0") or {}).get(k)
         lines.append(f"{k + '(0)':>12s} = {design.x0[i]:.4f}"
                      + (f"   ({ref.get('source', 'reference')} {r})" if r is not None else ""))
-    frac = float(np.mean(design.rd_min_eig < 0)) if np.isfinite(design.rd_min_eig).any() \
+    frac = float(np.mean(design.rd_indefinite)) if np.isfinite(design.rd_min_eig).any() \
         else math.nan
     lines.append(f"{'R_d indef.':>12s} = {100 * frac:.0f}% of the horizon "
                  f"(min eig {np.nanmin(design.rd_min_eig):.3g})")

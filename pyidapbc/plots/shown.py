@@ -68,6 +68,11 @@ class Shown:
         return self.run.rd_min_eig
 
     @property
+    def rd_indefinite(self) -> NDArray[np.bool_]:
+        """Where R_d(x(t)) is indefinite beyond the run's accuracy (``DesignRun.rd_tol``)."""
+        return self.run.rd_indefinite
+
+    @property
     def eta_sq(self) -> FloatArray:
         return self.run.eta_sq
 

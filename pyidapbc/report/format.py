@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from ..design import PSD_TOL
+
 # (file stem, caption); the selected design's figures
 FIGURES: tuple[tuple[str, str], ...] = (
     ("loss_history", "Objectives per generation (the shown design of each generation)."),
@@ -22,14 +24,13 @@ FIGURES: tuple[tuple[str, str], ...] = (
     ("pareto_front", "Pareto front: task vs matching, colour = number of terms."),
     ("pareto_pairwise", "Pairwise objective panels."),
 )
-PSD_TOL = 1e-12  # eigenvalues above -PSD_TOL count as non-negative
 
 
 # ====================================================================== helpers
-def indefinite_intervals(t: np.ndarray, lam: np.ndarray,
-                         tol: float = PSD_TOL) -> tuple[float, list[tuple[float, float]]]:
-    """Fraction of ``[t[0], t[-1]]`` and the intervals where ``lam < -tol`` (zero crossings
-    interpolated linearly between samples)."""
+def indefinite_intervals(t: np.ndarray, lam: np.ndarray, tol: float | np.ndarray = PSD_TOL
+                         ) -> tuple[float, list[tuple[float, float]]]:
+    """Fraction of ``[t[0], t[-1]]`` and the intervals where ``lam < -tol`` (``tol`` a number
+    or one per sample; zero crossings interpolated linearly between samples)."""
     t = np.asarray(t, dtype=float)
     v = np.asarray(lam, dtype=float) + tol
     neg = v < 0

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..design import QUADRATURE_TOL
+from ..design import PSD_NOISE, QUADRATURE_TOL
 from ..plots import Shown, reference
 from ..results import Results
 from .format import (
@@ -322,12 +322,15 @@ def _damping(results: Results, design: Shown) -> list[str]:
     lines = [f"## Damping matrix R_d along the {where}", ""]
     if not ok.any():
         return lines + ["The re-simulation failed; R_d could not be evaluated.", ""]
-    frac, intervals = indefinite_intervals(t[ok], lam[ok])
+    tol = np.broadcast_to(np.asarray(design.run.rd_tol, dtype=float), lam.shape)[ok]
+    frac, intervals = indefinite_intervals(t[ok], lam[ok], tol)
     psd = results.study_dict.get("target", {}).get("psd")
     lo, hi = float(np.min(lam[ok])), float(np.max(lam[ok]))
     if not intervals:
+        noise = (f"; the negative values are the run's error, above -{float(np.max(tol)):.2g}: "
+                 f"{PSD_NOISE:g} rtol times the size of R_d's terms") if lo < 0 else ""
         lines.append(f"R_d(x(t)) is positive semidefinite along the re-simulated {where} "
-                     f"(min eigenvalue between {lo:.3g} and {hi:.3g}).")
+                     f"(min eigenvalue between {lo:.3g} and {hi:.3g}{noise}).")
     else:
         shown = ", ".join(f"[{a:.3f}, {b:.3f}]" for a, b in intervals[:12])
         if len(intervals) > 12:
