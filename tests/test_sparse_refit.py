@@ -157,3 +157,10 @@ def test_report_shows_each_sparse_path_followed(tmp_path):
                         "refine) was followed from the same start:")
     assert first < second
     assert text[first:second].count("| 65 |") == 1 and text[second:].count("| 9 |") == 1
+    # whether the selected design is the sparsest good one, in one sentence
+    R.summary["selected"] = {"n_terms": 9, "objectives": {"task": 0.005}}
+    assert "The selected design is the sparsest good one" in "\n".join(_designs(R))
+    R.summary["selected"] = {"n_terms": 12, "objectives": {"task": 0.004}}
+    R.summary["designs"]["sparsest_good"]["certified"] = False
+    assert "**The selected design is not the sparsest good one** (the certificate rejected " \
+        "that one)." in "\n".join(_designs(R))

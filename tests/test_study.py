@@ -128,8 +128,13 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
         assert sel["objectives"]["task"] == pytest.approx(good["task"])
         # --quick follows the plain sparse path only, and the report says which path it was
         assert {r["path"] for r in s["designs"]["sparse_path"]} == {"plain"}
-        assert "Sparse refinement, plain path (prune, match again, refine)" in \
-            (out / "report.md").read_text()
+        report = (out / "report.md").read_text()
+        assert "Sparse refinement, plain path (prune, match again, refine)" in report
+        assert "The selected design is the sparsest good one" in report
+        # the settings say what the learned x(0)'s rows are (a helper read them as results)
+        assert "| x(0) (learned states: the start of the search) |" in report
+        assert "| bounds of the learned x(0) (the value learned: Metrics) | Q = [0.0, 1.5] |" \
+            in report
     if base == "orbit":  # --quick: the long Ecos run at the first of output.long_run_steps
         runs = json.loads((out / "export" / "long_run.json").read_text())
         assert [r["step"] for r in runs["cosim"]] == [1e-3]

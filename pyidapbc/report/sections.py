@@ -36,8 +36,10 @@ def _settings(results: Results) -> list[str]:
         ("horizon T", f"{task.get('horizon')} s"),
         ("q*", f"{task.get('q_star')} ({task.get('position')}"
                + (" at T/2)" if task.get("kind") == "orbit" else ")")),
-        ("x(0)", _dict_text(task.get("x0", {}))),
-        ("learned x(0)", _dict_text(task.get("learn_x0", {}))),
+        ("x(0)" + (" (learned states: the start of the search)" if task.get("learn_x0")
+                   else ""), _dict_text(task.get("x0", {}))),
+        ("bounds of the learned x(0) (the value learned: Metrics)",
+         _dict_text(task.get("learn_x0", {}))),
         ("domain", _dict_text(task.get("domain", {}))),
         ("region (matching, certificate)",
          _region_text(results.summary.get("region") or {}, task.get("region"))),
@@ -264,6 +266,15 @@ def _designs(results: Results) -> list[str]:
     if d.get("best_task"):
         rows.append(row("best task (refined)", d["best_task"]))
     lines += _table(rows, header)
+    sg, sel = d.get("sparsest_good"), results.summary.get("selected") or {}
+    if sg:
+        same = sel.get("n_terms") == sg.get("n_terms") and \
+            _fmt((sel.get("objectives") or {}).get("task"), ".6g") == _fmt(sg.get("task"), ".6g")
+        lines += ["The selected design is the sparsest good one: the fewest terms meeting "
+                  "these thresholds (by J_task among equally sparse)." if same else
+                  "**The selected design is not the sparsest good one**" +
+                  (" (the certificate rejected that one)." if sg.get("certified") is False
+                   else "."), ""]
     if sparse and not d.get("sparsest_good"):
         lines += ["**No design meets these thresholds: the selected design is the best-ranked "
                   "candidate and does NOT meet them.**", ""]
