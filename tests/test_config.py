@@ -375,7 +375,7 @@ BAD = [
     ("sparse-path-unknown", _set("refine.sparse_paths", ["refit", "fast"]),
      "refine.sparse_paths[1]", "plain, refit"),
     ("sparse-paths-empty", _set("refine.sparse_paths", []), "refine.sparse_paths",
-     "at least 1"),
+     "expected at least 1 distinct value from: plain, refit; got []"),
     ("sparse-paths-twice", _set("refine.sparse_paths", ["plain", "plain"]),
      "refine.sparse_paths[1]", "duplicate"),
     ("refine-method", _set("refine.method", "BFGS"), "refine.method",

@@ -200,6 +200,17 @@ def test_the_unused_finite_difference_step_warns(tmp_path: Path) -> None:
     assert s.refine.fd_step == 1e-4
 
 
+def test_sparse_iter_above_max_iter_warns(tmp_path: Path) -> None:
+    """A helper's trial: sparse_iter = 1000 with max_iter = 60 ran 60, silently."""
+    with pytest.warns(ConfigWarning, match=r"refine\.sparse_iter: 1000 > max_iter = 60: each "
+                      r"sparse pass runs at most 60 iterations"):
+        s = load_study(study_with(tmp_path, refine__sparse_iter=1000, refine__max_iter=60))
+    assert s.refine.sparse_iter == 1000
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConfigWarning)
+        load_study(study_with(tmp_path, refine__sparse_iter=60, refine__max_iter=60))
+
+
 @pytest.fixture(scope="module")
 def limited_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The microactuator with min/max declared: m >= 0, 0 <= q <= 1."""

@@ -5,6 +5,7 @@ the plain path."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import pyidapbc.search.sparse as sparse
 from pyidapbc.search.sparse import (
@@ -145,6 +146,7 @@ def test_report_shows_each_sparse_path_followed(tmp_path):
     class R:
         dir = tmp_path
         kind = "orbit"
+        study_dict = {"refine": {"sparse_paths": ["refit", "plain"]}}
         summary = {"designs": {"thresholds": {"eps_matching": 1e-8, "max_terms": 15},
                                "sparsest_good": row(9, True, "plain"),
                                "sparse_path": [row(65, False, "refit"), row(15, False, "refit"),
@@ -164,3 +166,50 @@ def test_report_shows_each_sparse_path_followed(tmp_path):
     R.summary["designs"]["sparsest_good"]["certified"] = False
     assert "**The selected design is not the sparsest good one** (the certificate rejected " \
         "that one)." in "\n".join(_designs(R))
+    # both paths followed: nothing left unsaid; the first path good: the second not followed
+    assert "was not followed" not in "\n".join(_designs(R))
+    R.summary["designs"]["sparse_path"] = [row(65, False, "refit"), row(10, True, "refit")]
+    assert "The plain path of `refine.sparse_paths` was not followed: the refit path found " \
+        "a good design." in "\n".join(_designs(R))
+    assert "| not good | 65 |" in "\n".join(_designs(R))
+
+
+def test_long_runs_that_do_not_return_are_said_loudly(tmp_path, caplog):
+    """A helper's trial: an exported SSP drifted by 194 % of the amplitude in 50 periods in
+    Ecos, reported as status "ok" with no warning.  Above DRIFT_LOUD of a state's amplitude
+    the report has a bold line and run.log a warning; below, neither."""
+    import json
+    import logging
+
+    from pyidapbc.analysis import DRIFT_LOUD, drift_record, drifts_off
+    from pyidapbc.report.sections import _long_run
+    from pyidapbc.study.post import log_fmu_loop
+
+    t = 2 * np.pi * np.arange(51) / 50
+    calm = drift_record(np.column_stack([1e-4 * t, 1e-3 * t]), [0.0, 0.0], [1.0, 0.1],
+                        ["q", "p"])
+    slip = drift_record(np.column_stack([np.sin(t), 0.01 * t]), [0.0, 0.0], [0.5, 0.1],
+                        ["q", "p"])
+    assert drifts_off(calm) is None and DRIFT_LOUD == 0.1
+    name, value = drifts_off(slip)
+    assert name == "q" and value == pytest.approx(2.0, rel=3e-3)
+    (tmp_path / "export").mkdir()
+    (tmp_path / "export" / "long_run.json").write_text(json.dumps(
+        {"cosim": [slip | {"step": 1e-3, "engine": "ecos"}, calm | {"step": 1e-4,
+                                                                    "engine": "ecos"}]}))
+
+    class R:
+        dir = tmp_path
+        summary = {"long_run": {"fmu_loop": calm}}
+
+    text = "\n".join(_long_run(R))
+    assert text.count("does not return to x(0)") == 1
+    assert "**Exported SSP in ecos, h = 0.001: x(kT) does not return to x(0): q drifts by 200% " \
+        "of its amplitude in 50 periods**" in text
+    with caplog.at_level(logging.INFO, logger="pyidapbc"):
+        log_fmu_loop(calm)
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+        log_fmu_loop(slip)
+    warned = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert warned == ["x(kT) does not return to x(0) in the FMU loop: q drifts by 200% of its "
+                      "amplitude in 50 periods (report.md, 'Drift')"]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from pyidapbc.analysis import (
+    NO_ORBIT,
     closed_loop_field,
     drift_record,
     floquet,
@@ -175,13 +176,13 @@ def test_report_says_when_the_corrected_orbit_exceeds_rho_max(tmp_path):
     above rho_max (a helper's trial: 0.94017 against 0.94), and the report says so."""
     from pyidapbc.report.sections import _stability
 
-    def report(mu: float, learn: dict | None = None) -> str:
+    def report(mu: float, learn: dict | None = None, verdict: str = "orbitally stable") -> str:
         class R:
             dir = tmp_path
             kind = "orbit"
             task = {"learn_x0": {"Q": [0.0, 1.5]} if learn is None else learn}
             summary = {"designs": {"thresholds": {"rho_max": 0.94}},
-                       "analysis": {"horizon": 1.0, "stability": "orbitally stable",
+                       "analysis": {"horizon": 1.0, "stability": verdict,
                                     "floquet_multipliers": [[1.0, 0.0], [0.93, 0.0]],
                                     "corrected_orbit": {
                                         "T": 1.0, "x0": {"q": 0.2},
@@ -196,6 +197,12 @@ def test_report_says_when_the_corrected_orbit_exceeds_rho_max(tmp_path):
     assert "exceeds rho_max" not in report(0.9399)
     # "learned" only when the study learns initial states (a helper's trial)
     assert "At the learned x(0) over T" in report(0.9) and "At x(0) over T" in report(0.9, {})
+    # a trajectory into an equilibrium is not called a near-periodic orbit (a helper's trial)
+    assert "(the near-periodic orbit)" in report(0.9)
+    text = report(0.9, verdict=NO_ORBIT)
+    assert "(the near-periodic orbit)" not in text
+    assert "(not an orbit: the trajectory tends to an equilibrium, so no multiplier is the " \
+        "trivial one and rho means nothing)" in text
 
 
 def test_thresholds_meets():
@@ -236,6 +243,7 @@ def test_report_lists_the_sparsest_good_design(tmp_path):
     class R:
         dir = tmp_path
         kind = "orbit"
+        study_dict: dict = {}
         summary = {"designs": {
             "thresholds": {"eps_matching": 1e-8, "rho_max": 0.94, "closure_max": 1e-5,
                            "max_terms": 15, "max_task": 0.01},
@@ -252,6 +260,9 @@ def test_report_lists_the_sparsest_good_design(tmp_path):
     assert "| sparsest good | 12 |" in text and "| best task (refined) | 213 |" in text
     assert "| rho | closure |" in text and "rho <= 0.94" in text
     assert "Drift over 2 periods" in text and "FMU in the loop" in text
+    # a folder from before the sparse paths were named: one table, no path named
+    assert "Sparse refinement (prune, match again, refine), round by round:" in text
+    assert "| not good | 20 |" in text and "path" not in text.split("round by round")[1]
 
 
 def test_shortfall_is_zero_exactly_when_the_thresholds_are_met():

@@ -131,6 +131,8 @@ def test_quick_run_writes_the_results_contract(tmp_path, base):
         report = (out / "report.md").read_text()
         assert "Sparse refinement, plain path (prune, match again, refine)" in report
         assert "The selected design is the sparsest good one" in report
+        assert "A `--quick` smoke run: the values below are what ran (`study.json`)" in report
+        assert "sparse (plain path): " in (out / "run.log").read_text()  # the path is named
         # the settings say what the learned x(0)'s rows are (a helper read them as results)
         assert "| x(0) (learned states: the start of the search) |" in report
         assert "| bounds of the learned x(0) (the value learned: Metrics) | Q = [0.0, 1.5] |" \

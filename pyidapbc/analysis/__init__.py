@@ -39,8 +39,10 @@ if TYPE_CHECKING:
     from ..search.problem import DesignProblem
 
 from .long_run import (  # noqa: F401 - re-exported
+    DRIFT_LOUD,
     cosim_drift,
     drift_record,
+    drifts_off,
     long_run,
 )
 from .orbit import (  # noqa: F401 - re-exported

@@ -12,6 +12,11 @@ from numpy.typing import ArrayLike
 
 from .orbit import _num
 
+#: a long run whose drift exceeds this fraction of the orbit's amplitude does not keep the
+#: orbit: the study warns and the report says it in bold (a helper's trial: an exported SSP
+#: in Ecos drifted by 194 % of the amplitude in 50 periods, reported as status "ok")
+DRIFT_LOUD = 0.1
+
 if TYPE_CHECKING:
     from ..search.problem import DesignProblem
 
@@ -94,3 +99,18 @@ def cosim_drift(ssp: str | Any, x0: ArrayLike, amplitude: ArrayLike, names: Sequ
         out.append(rec | {"step": h, "engine": engine_name,
                           "seconds": time.perf_counter() - t0})
     return out
+
+
+def drifts_off(record: dict[str, Any] | None) -> tuple[str, float] | None:
+    """The state whose drift in a :func:`drift_record` (or a co-simulation run's) relative to
+    its own amplitude is the largest, and that fraction, when it exceeds :data:`DRIFT_LOUD`
+    (also the whole state's, relative to the largest amplitude); else None."""
+    rec = record or {}
+    worst = [(k, float(v)) for k, v in (rec.get("relative_by_state") or {}).items()
+             if v is not None and np.isfinite(v)]
+    if rec.get("relative") is not None and np.isfinite(rec["relative"]):
+        worst.append(("the state", float(rec["relative"])))
+    if not worst:
+        return None
+    name, value = max(worst, key=lambda kv: kv[1])
+    return (name, value) if value > DRIFT_LOUD else None

@@ -305,8 +305,9 @@ def distinct(what: str, *, noun: str = "value", at_least: int = 0,
             if x in items[:i]:
                 raise fail(f"duplicate {noun} {x!r}", f"[{i}]")
         if len(items) < at_least:
-            raise fail(f"expected at least {at_least} distinct values from: "
-                       f"{', '.join(options)}; got {show(list(items))}")
+            raise fail(f"expected at least {at_least} distinct "
+                       f"{'value' if at_least == 1 else 'values'} from: "
+                       f"{', '.join(sorted(options))}; got {show(list(items))}")
         return items
 
     return Wrap(f"a list of {what}", list, after, ";" if options else ",")

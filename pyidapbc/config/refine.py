@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from .fields import Flag, Int, Num, OneOf, ctx_of, distinct
 from .sections import Section
@@ -51,6 +51,14 @@ class RefineConfig(Section):
     fd_step: Annotated[float | None, Field(
         description="no longer used (the refinement's gradients are exact); accepted with a "
         "warning")] = None
+
+    @model_validator(mode="after")
+    def _sparse_iter_capped(self, info: ValidationInfo) -> RefineConfig:
+        if self.sparse_iter > self.max_iter:
+            ctx_of(info).warnings.append((
+                "refine.sparse_iter", f"{self.sparse_iter} > max_iter = {self.max_iter}: each "
+                f"sparse pass runs at most {self.max_iter} iterations (raise max_iter for more)"))
+        return self
 
     @field_validator("fd_step")
     @classmethod

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis import DRIFT_LOUD, NO_ORBIT, drifts_off
 from ..design import PSD_NOISE, QUADRATURE_TOL
 from ..plots import Shown, reference
 from ..results import Results
@@ -72,7 +73,11 @@ def _settings(results: Results) -> list[str]:
             f" on {ident['validation_samples']} fresh samples (tolerance "
             f"{_fmt(ident['tolerance'], 'g')}), valid at the FMU parameters "
             f"{_dict_text(ident['parameters'])} only")))
-    return ["## Study settings", "", *_table(rows, ("setting", "value"))]
+    quick = str((s.get("output") or {}).get("dir", "")).endswith("-quick")  # Study.quick's mark
+    note = ["A `--quick` smoke run: the values below are what ran (`study.json`); `study.toml` "
+            "is the file as given. Smaller search, 5 SLSQP iterations per pass, the plain "
+            "sparse path only, one long Ecos run.", ""] if quick else []
+    return ["## Study settings", "", *note, *_table(rows, ("setting", "value"))]
 
 
 def _region_text(region: dict[str, Any], given: Any) -> str:
@@ -140,10 +145,11 @@ def _metrics(results: Results, design: Shown) -> list[str]:
     if orbit:
         rows.append(("Floquet multipliers (at x(0), T)", _mu(a.get("floquet_multipliers", [])),
                      r("floquet_multipliers")))
-        triv = a.get("trivial_multiplier")
+        triv = a.get("trivial_multiplier") if a.get("stability") != NO_ORBIT else None
         rows.append(("trivial multiplier (eigenvector along the flow)",
                      (_mu([triv]) + f" (alignment {_fmt(a.get('trivial_alignment'), '.3f')})")
-                     if triv else "—", "—"))
+                     if triv else "— (no orbit)" if a.get("stability") == NO_ORBIT else "—",
+                     "—"))
         rows.append(("stability", str(a.get("stability", "—")), r("stability")))
     for k in results.task.get("learn_x0", {}):
         rows.append((f"learned {k}(0)", _fmt(results.summary["x0"].get(k), ".4f"),
@@ -187,7 +193,10 @@ def _stability(results: Results) -> list[str]:
         return []  # regulation: the certificate section says it
     lines = ["## Stability", "",
              f"At {'the learned ' if results.task.get('learn_x0') else ''}x(0) over T = "
-             f"{a.get('horizon')} s (the near-periodic orbit): "
+             f"{a.get('horizon')} s ("
+             + ("not an orbit: the trajectory tends to an equilibrium, so no multiplier is "
+                "the trivial one and rho means nothing" if a.get("stability") == NO_ORBIT
+                else "the near-periodic orbit") + "): "
              f"multipliers {_mu(a.get('floquet_multipliers', []))}; verdict "
              f"**{a.get('stability')}**.", ""]
     M = a.get("monodromy")
@@ -279,15 +288,26 @@ def _designs(results: Results) -> list[str]:
         lines += ["**No design meets these thresholds: the selected design is the best-ranked "
                   "candidate and does NOT meet them.**", ""]
     path = d.get("sparse_path") or []
-    names = list(dict.fromkeys(r.get("path", "refit") for r in path))
+    names = list(dict.fromkeys(r.get("path", "") for r in path))
+    if names == [""]:  # a results folder from before the paths were named
+        return lines + ["Sparse refinement (prune, match again, refine), round by round:", "",
+                        *_table([row("good" if r.get("good") else "not good", r)
+                                 for r in path], header)]
     for k, name in enumerate(names):
         what = SPARSE_PATHS.get(name, name)
         lines += [f"Sparse refinement, {name} path (prune, {what}match again, refine), round "
                   "by round:" if k == 0 else f"No design of the {names[k - 1]} path is good, "
                   f"so the {name} path ({what}match again, refine) was followed from the same "
                   "start:", ""]
-        lines += _table([row("good" if r.get("good") else "", r) for r in path
-                         if r.get("path", "refit") == name], header)
+        lines += _table([row("good" if r.get("good") else "not good", r) for r in path
+                         if r.get("path", "") == name], header)
+    listed = (results.study_dict.get("refine") or {}).get("sparse_paths") or []
+    rest = [p for p in listed[listed.index(names[-1]) + 1:]] if names and names[-1] in listed \
+        else []
+    if rest and d.get("sparsest_good"):
+        lines += [f"The {', '.join(rest)} path{'s' if len(rest) > 1 else ''} of "
+                  f"`refine.sparse_paths` {'were' if len(rest) > 1 else 'was'} not followed: "
+                  f"the {names[-1]} path found a good design.", ""]
     return lines
 
 
@@ -321,7 +341,13 @@ def _long_run(results: Results) -> list[str]:
             "the number of periods), relative: the largest drift over all periods divided by "
             "the orbit's amplitude max_i A_i (A_i half the range of state i over the first "
             "period), and the largest \\|x_i(kT) - x_i(0)\\| / A_i per state.", "",
-            *_table(rows, ("run", "drift", "per period", "relative", "per state", "status"))]
+            *_table(rows, ("run", "drift", "per period", "relative", "per state", "status")),
+            *[f"**{name[0].upper() + name[1:]}: x(kT) does not return to x(0): {off[0]} "
+              f"drifts by {100 * off[1]:.0f}% of its amplitude in {n} periods** (more than "
+              f"{100 * DRIFT_LOUD:g}%: the period differs from T, so the phase slips, or the "
+              "orbit itself moves" + ("; the controller's input is held over each "
+                                      "communication step" if r.get("step") else "") + ")."
+              for name, r in runs if (off := drifts_off(r))]]
 
 
 def _damping(results: Results, design: Shown) -> list[str]:

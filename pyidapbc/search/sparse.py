@@ -155,7 +155,8 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     """Fewest terms meeting ``thresholds``, by sequentially thresholded refinement (STLSQ
     with the closed loop in it): refine (SLSQP on the matched set with ``rho <= rho_max``),
     then remove the weakest terms (:func:`term_scores`; half the excess over
-    ``max_terms`` at a time, then one by one), refit the kept free terms along the
+    ``max_terms`` at a time, then one by one; after a group, the single removals start
+    after it), refit the kept free terms along the
     design's trajectory (:func:`refit_free_terms`; ``refit=False``: not), match the pruned
     design again by the
     inner problem, and refine again; a removal that loses the matching is retried on the
@@ -239,9 +240,11 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
         # the removals refit the kept free terms along this design's trajectory
         X = problem.simulate(problem.set_design(e.vector)).x if refit else None
         free = free_terms(problem, theta, masks) if refit else None
-        # removals to try: the weakest k, then single terms from the weakest up; once the
-        # design is good, a removal whose refinement is not good is undone and the next one
-        # tried (at most BACKTRACK), so that pruning never trades a good design for a bad one
+        # removals to try: the weakest k together, then single terms from the (k+1)-th
+        # weakest up (the k weakest are not tried one by one at this level: measured on the
+        # orbit study, trying them first ended at 12 terms instead of 10); once the design
+        # is good, a removal whose refinement is not good is undone and the next one tried
+        # (at most BACKTRACK), so that pruning never trades a good design for a bad one
         nxt: Evaluation | None = None
         tries = 0
         tried: list[Evaluation] = []

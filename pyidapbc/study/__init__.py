@@ -170,7 +170,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
     from ..builder import build_problem
     from ..search.evaluator import Evaluator
     from ..search.run import CHECKPOINT, load_checkpoint, search
-    from .post import LONG_PERIODS, _figures_report_export, start_exports
+    from .post import LONG_PERIODS, _figures_report_export, log_fmu_loop, start_exports
 
     t_start = time.perf_counter()
     started = time.time()
@@ -311,9 +311,7 @@ def run(study: Any, out: Path, workers: int, dask: str | None, resume: bool,
                 a = selected.analyze()  # done already when it is the prepared design
                 extra["analysis"] = a
                 extra["long_run"] = {"fmu_loop": selected.long_run(LONG_PERIODS)}
-                log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in the "
-                         "FMU loop", LONG_PERIODS, extra["long_run"]["fmu_loop"]["final"] or
-                         math.nan, extra["long_run"]["fmu_loop"]["relative"] or math.nan)
+                log_fmu_loop(extra["long_run"]["fmu_loop"])
                 phases["analysis"] = {"seconds": time.perf_counter() - t0}
                 log.info("analysis: multipliers %s (%s); corrected orbit: %s, T=%s residual=%s "
                          "(%.1fs)", [complex(*z) for z in a["floquet_multipliers"]],

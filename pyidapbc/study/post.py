@@ -53,6 +53,19 @@ def _cosim(problem: Any, ssp: str, x0: Any, amplitude: list[float], step: float
                        LONG_PERIODS, (step,))[0]
 
 
+def log_fmu_loop(record: dict[str, Any]) -> None:
+    """The log line of the selected design's long run in the FMU loop, and a warning when it
+    does not keep its orbit (:data:`pyidapbc.analysis.DRIFT_LOUD`)."""
+    from ..analysis import drifts_off
+
+    log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in the FMU loop",
+             LONG_PERIODS, record["final"] or math.nan, record["relative"] or math.nan)
+    if off := drifts_off(record):
+        log.warning("x(kT) does not return to x(0) in the FMU loop: %s drifts by %.0f%% of "
+                    "its amplitude in %d periods (report.md, 'Drift')", off[0], 100 * off[1],
+                    LONG_PERIODS)
+
+
 #: the search's figures, each drawn by whichever process is free first (:func:`_search_figure`)
 SEARCH_FIGURES = ("history", "front", "pairwise")
 
@@ -149,6 +162,7 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
     exported SSP runs in Ecos at each of ``long_run_steps``.  The
     results are already written, so a problem here is a warning, never a lost run.  Seconds
     per phase go into ``phases`` (the exports' own, measured where they ran)."""
+    from ..analysis import drifts_off
     from ..plots import plot_design
     from ..report import write_report
     from ..results import load_results
@@ -225,6 +239,11 @@ def _figures_report_export(out: Path, selected: Any, final: Path,
         log.info("long run: drift over %d periods %.3g (%.3g of the amplitude) in %s at "
                  "h = %g (%.1fs)", LONG_PERIODS, r["final"] or math.nan,
                  r["relative"] or math.nan, r["engine"], r["step"], r["seconds"])
+        if off := drifts_off(r):
+            log.warning("x(kT) of the exported SSP does not return to x(0) in %s at h = %g: "
+                        "%s drifts by %.0f%% of its amplitude in %d periods (the input is held "
+                        "over each communication step; report.md, 'Drift')", r["engine"],
+                        r["step"], off[0], 100 * off[1], LONG_PERIODS)
     if view is not None:
         try:
             write_report(results, view)

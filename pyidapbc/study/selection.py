@@ -157,7 +157,7 @@ class SparseJob:
                          "start:", r.names[i - 1], r.names[i])
             stability = (f", rho {e.metrics.get('rho', math.nan):.4g}, closure "
                          f"{e.metrics.get('closure', math.nan):.3g}") if orbit else ""
-            log.info("sparse: %d terms, task %.4g, matching %.3g%s%s",
+            log.info("sparse (%s path): %d terms, task %.4g, matching %.3g%s%s", r.names[i],
                      e.objectives["complexity"], e.objectives["task"],
                      e.objectives["matching"], stability,
                      " (good)" if self.th.meets(e) else "")
