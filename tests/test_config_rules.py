@@ -209,6 +209,8 @@ def test_sparse_iter_above_max_iter_warns(tmp_path: Path) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConfigWarning)
         load_study(study_with(tmp_path, refine__sparse_iter=60, refine__max_iter=60))
+        # the default sparse_iter (40) above a small max_iter: not the user's doing, no warning
+        load_study(study_with(tmp_path, refine__max_iter=20))
 
 
 @pytest.fixture(scope="module")

@@ -46,7 +46,8 @@ class RefineConfig(Section):
         "strings from: " + ", ".join(SPARSE_PATHS), at_least=1, options=SPARSE_PATHS), Field(
         description="the sparse refinement's paths, in order, the next one followed only "
         "when a path ends with no good design: refit (after each removal the kept free terms "
-        "are refit along the trajectory) and plain (they are not); --quick: plain only")
+        "are refit along the trajectory) and plain (they are not); --quick: plain only, when "
+        "listed")
     ] = ("refit", "plain")
     fd_step: Annotated[float | None, Field(
         description="no longer used (the refinement's gradients are exact); accepted with a "
@@ -54,7 +55,7 @@ class RefineConfig(Section):
 
     @model_validator(mode="after")
     def _sparse_iter_capped(self, info: ValidationInfo) -> RefineConfig:
-        if self.sparse_iter > self.max_iter:
+        if "sparse_iter" in self.model_fields_set and self.sparse_iter > self.max_iter:
             ctx_of(info).warnings.append((
                 "refine.sparse_iter", f"{self.sparse_iter} > max_iter = {self.max_iter}: each "
                 f"sparse pass runs at most {self.max_iter} iterations (raise max_iter for more)"))
