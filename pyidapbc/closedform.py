@@ -103,12 +103,17 @@ def to_latex(forms: ClosedForms, digits: int = 4) -> dict[str, str]:
 
 
 def _functions(forms: ClosedForms) -> dict[str, list[sp.Expr]]:
-    closed = forms.f_d - forms.eta  # x' = f_d - eta [section 3.1]
-    return {"H_d": [forms.H_d], "u": list(forms.u), "eta": list(forms.eta),
-            "f_d": list(forms.f_d), "closed_loop": list(closed)}
+    """The exported functions: H_d, the n x n J_d and R_d (row-major) [eqs. jd, rd], u, eta,
+    f_d and the closed loop x' = f_d - eta [section 3.1]."""
+    closed = forms.f_d - forms.eta
+    return {"H_d": [forms.H_d], "J_d": list(forms.J_d), "R_d": list(forms.R_d),
+            "u": list(forms.u), "eta": list(forms.eta), "f_d": list(forms.f_d),
+            "closed_loop": list(closed)}
 
 
-_RESERVED = {"numpy", "H_d", "u", "eta", "f_d", "closed_loop", "STATES"}
+#: the exported functions that are n x n matrices
+_MATRICES = ("J_d", "R_d")
+_RESERVED = {"numpy", "H_d", "J_d", "R_d", "u", "eta", "f_d", "closed_loop", "STATES"}
 
 
 def python_identifier(name: str, taken: set[str]) -> str:
@@ -142,6 +147,9 @@ def to_python(forms: ClosedForms) -> str:
         body = [printer.doprint(sp.sympify(e).xreplace(safe)) for e in exprs]
         ret = body[0] if len(body) == 1 else "numpy.array([" + ", ".join(
             f"numpy.broadcast_to({b}, numpy.shape({args[0]}))" for b in body) + "])"
+        if name in _MATRICES:  # (n, n) + the shape of the arguments
+            n = len(args)
+            ret += f".reshape(({n}, {n}) + numpy.shape({args[0]}))"
         lines += [f"def {name}({', '.join(args)}):", f"    return {ret}", "", ""]
     return "\n".join(lines).rstrip() + "\n"
 
@@ -149,7 +157,8 @@ def to_python(forms: ClosedForms) -> str:
 def to_c(forms: ClosedForms) -> str:
     """C99 functions ``double H_d(const double *x)``, ``void u(const double *x, double *out)``,
     ... with common-subexpression elimination (the same printer as the FMU back end); the
-    states are ``x[0] ... x[n-1]`` in the order of the comment at the top."""
+    states are ``x[0] ... x[n-1]`` in the order of the comment at the top; ``J_d`` and
+    ``R_d`` write ``out[i * n + j]`` (row-major)."""
     from .fmu.codegen import _Printer
     from .fmu.escape import c_comment
 

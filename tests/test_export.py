@@ -57,6 +57,17 @@ def test_python_and_c_exports_match_the_design(plant, design, tmp_path):
         lib.closed_loop(xc, out)
         np.testing.assert_allclose(list(out), dx, rtol=1e-10, atol=1e-12)
         assert lib.u(xc) == pytest.approx(u[0], rel=1e-10, abs=1e-12)
+        # J_d and R_d in full precision (a helper checked the design from 4-digit LaTeX)
+        J, R = target.J_d(x[None])[0], target.R_d(x[None])[0]
+        np.testing.assert_allclose(mod.J_d(*x), J, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(mod.R_d(*x), R, rtol=1e-12, atol=1e-14)
+        m = (ctypes.c_double * 9)()
+        lib.J_d(xc, m)
+        np.testing.assert_allclose(np.reshape(list(m), (3, 3)), J, rtol=1e-12, atol=1e-14)
+        lib.R_d(xc, m)
+        np.testing.assert_allclose(np.reshape(list(m), (3, 3)), R, rtol=1e-12, atol=1e-14)
+    # vectorized: (n, n) + the shape of the arguments
+    assert mod.J_d(*X.T).shape == (3, 3, 6) and mod.R_d(*X.T).shape == (3, 3, 6)
 
 
 def test_latex_of_exact_design(plant):
