@@ -159,6 +159,11 @@ def test_no_good_design_is_said_loudly(tmp_path):
         proc.stderr and "max_task <= 0.0001" in proc.stderr
     assert "warning: no design meets the thresholds" in (out / "run.log").read_text()
     assert "**No design meets these thresholds" in (out / "report.md").read_text()
+    # with search.require_certificate, a script sees it: exit status 3 (a helper's trial)
+    study.write_text(study.read_text().replace("\n[search]\n",
+                                               "\n[search]\nrequire_certificate = true\n"))
+    proc = cli(str(study), "--quick", "--out", str(tmp_path / "out3"), "--workers", "2")
+    assert proc.returncode == 3 and "NO GOOD DESIGN" in proc.stderr, proc.stderr
 
 
 def test_serial_and_parallel_runs_are_identical(tmp_path):

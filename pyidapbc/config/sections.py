@@ -387,7 +387,8 @@ class SearchConfig(Section):
         "sparse refinement")] = None
     require_certificate: Annotated[bool, Flag(), Default("true for regulation, false for orbit"),
                                    Field(description="exit with status 3 when no certified "
-                                         "design is found")] = False
+                                         "design is found (an orbit: no good design of the "
+                                         "sparse refinement)")] = False
 
     @model_validator(mode="after")
     def _needs_complexity(self) -> SearchConfig:

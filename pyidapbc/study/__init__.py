@@ -46,7 +46,8 @@ from .selection import (
 
 log = logging.getLogger("pyidapbc.study")
 
-#: Exit status when ``search.require_certificate`` is set and no design is certified.
+#: Exit status when ``search.require_certificate`` is set and no design is certified (an
+#: orbit: no design is good).
 EXIT_NOT_CERTIFIED = 3
 
 
@@ -489,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     designs = summary.get("designs") or {}
     if "sparse_path" in designs and designs.get("sparsest_good") is None:
         print(f"NO GOOD DESIGN: {_no_good_design(designs)}", file=sys.stderr)
+        if cert is None and study.search.require_certificate:  # an orbit's guarantee
+            return EXIT_NOT_CERTIFIED
     if cert is not None and not cert["certified"]:
         print(f"NOT CERTIFIED: {'; '.join(cert['failures'])}", file=sys.stderr)
         if study.search.require_certificate:
