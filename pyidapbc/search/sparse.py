@@ -27,8 +27,8 @@ CLOSURE_TASK_FACTOR = 2.0
 #: removals the sparse refinement tries (each refined) before it stops at a good design
 BACKTRACK = 3
 #: once the design is good, the first this many good removals of a level are refined and
-#: the one with the lowest J_task is taken (the first good one alone was measured to end
-#: one term later on the orbit study: 11 terms against 10)
+#: the one with the lowest J_task is taken (measured on the orbit study's refit path: with
+#: the first good one alone it ends at 10 terms and J_task 0.00546, with two at 0.004795)
 CANDIDATES = 2
 
 
@@ -156,9 +156,8 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
     with the closed loop in it): refine (SLSQP on the matched set with ``rho <= rho_max``),
     then remove the weakest terms (:func:`term_scores`; half the excess over
     ``max_terms`` at a time, then one by one; after a group, the single removals start
-    after it), refit the kept free terms along the
-    design's trajectory (:func:`refit_free_terms`; ``refit=False``: not), match the pruned
-    design again by the
+    after it), refit the kept free terms along the design's trajectory
+    (:func:`refit_free_terms`; ``refit=False``: not), match the pruned design again by the
     inner problem, and refine again; a removal that loses the matching is retried on the
     next weakest single term, up to the strongest; once the design is good, the first
     ``candidates`` good removals are refined and the lowest J_task taken, and a removal
