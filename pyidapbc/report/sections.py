@@ -76,7 +76,7 @@ def _settings(results: Results) -> list[str]:
     quick = str((s.get("output") or {}).get("dir", "")).endswith("-quick")  # Study.quick's mark
     note = ["A `--quick` smoke run: the values below are what ran (`study.json`); `study.toml` "
             "is the file as given. Smaller search, 5 SLSQP iterations per pass, the plain "
-            "sparse path only, one long Ecos run.", ""] if quick else []
+            "sparse path only (when listed), one long Ecos run.", ""] if quick else []
     return ["## Study settings", "", *note, *_table(rows, ("setting", "value"))]
 
 
@@ -302,8 +302,7 @@ def _designs(results: Results) -> list[str]:
         lines += _table([row("good" if r.get("good") else "not good", r) for r in path
                          if r.get("path", "") == name], header)
     listed = (results.study_dict.get("refine") or {}).get("sparse_paths") or []
-    rest = [p for p in listed[listed.index(names[-1]) + 1:]] if names and names[-1] in listed \
-        else []
+    rest = list(listed[listed.index(names[-1]) + 1:]) if names and names[-1] in listed else []
     if rest and d.get("sparsest_good"):
         lines += [f"The {', '.join(rest)} path{'s' if len(rest) > 1 else ''} of "
                   f"`refine.sparse_paths` {'were' if len(rest) > 1 else 'was'} not followed: "
