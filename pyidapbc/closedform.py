@@ -139,7 +139,11 @@ def to_python(forms: ClosedForms) -> str:
     taken: set[str] = set()
     args = [python_identifier(n, taken) for n in names]
     safe = {s: sp.Symbol(a) for s, a in zip(forms.symbols, args, strict=True)}
-    printer = NumPyPrinter({"fully_qualified_modules": True})
+    class _Printer(NumPyPrinter):
+        def _print_Float(self, expr: sp.Float) -> str:  # round-trip exact doubles
+            return repr(float(expr))
+
+    printer = _Printer({"fully_qualified_modules": True})
     lines = ['"""IDA-PBC design exported by pyidapbc (closed forms, parameters substituted)."""',
              "", "import numpy", "", f"STATES = {names!r}  # in the order of the arguments",
              ""]

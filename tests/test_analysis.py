@@ -291,3 +291,16 @@ def test_stm_from_sympy_and_from_fmu_directional_derivatives_agree():
     M_sym, M_fmu = sym.monodromy, fmu.monodromy
     assert np.max(np.abs(M_sym - np.eye(3))) > 1e-2  # a non-trivial STM
     np.testing.assert_allclose(M_fmu, M_sym, rtol=1e-5, atol=1e-6)
+
+
+def test_no_orbit_needs_a_trajectory_without_the_flow_multiplier():
+    """'no orbit (tends to an equilibrium)' only when no multiplier is within 1e-2 of 1: a
+    helper's undamped centre (every multiplier of modulus 1, its orbit kept for 50 periods)
+    was called "no orbit" because the Newton correction slid onto the equilibrium."""
+    from pyidapbc.analysis import FLOW_MULTIPLIER_TOL, _has_flow_multiplier
+
+    assert FLOW_MULTIPLIER_TOL == 1e-2
+    assert _has_flow_multiplier([[1.0000, 0.0], [0.9999, 0.0]])  # a centre
+    assert _has_flow_multiplier([[0.99994, 0.0], [0.94, 0.0], [0.72, 0.0]])  # an orbit
+    assert not _has_flow_multiplier([[0.9332, 0.1118], [0.9332, -0.1118]])  # a spiral in
+    assert not _has_flow_multiplier([[None, None]]) and not _has_flow_multiplier([])

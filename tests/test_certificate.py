@@ -204,6 +204,7 @@ def test_the_report_names_every_candidate_the_certificate_rejected(tmp_path):
     class R:
         dir = tmp_path
         kind = "regulation"
+        study_dict: dict = {}
         summary = {
             "certification": [
                 {"task": 5.012, "n_terms": 24, "certified": False, "selected": False,

@@ -8,6 +8,7 @@ import subprocess
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from pyidapbc.closedform import closed_forms, to_c, to_latex, to_python
 
@@ -66,6 +67,9 @@ def test_python_and_c_exports_match_the_design(plant, design, tmp_path):
         np.testing.assert_allclose(np.reshape(list(m), (3, 3)), J, rtol=1e-12, atol=1e-14)
         lib.R_d(xc, m)
         np.testing.assert_allclose(np.reshape(list(m), (3, 3)), R, rtol=1e-12, atol=1e-14)
+    # every coefficient printed as the double it is (repr), not to 15 digits (a helper)
+    floats = {repr(abs(float(c))) for c in forms.H_d.atoms(sp.Float)}
+    assert floats and all(f in (tmp_path / "design.py").read_text() for f in floats)
     # vectorized: (n, n) + the shape of the arguments
     assert mod.J_d(*X.T).shape == (3, 3, 6) and mod.R_d(*X.T).shape == (3, 3, 6)
 

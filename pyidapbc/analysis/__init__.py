@@ -73,6 +73,7 @@ from .orbit import (  # noqa: F401 - re-exported
 )
 
 __all__ = [
+    "FLOW_MULTIPLIER_TOL",
     "NO_ORBIT",
     "VERDICTS",
     "Correction",
@@ -99,6 +100,19 @@ def _pairs(mu: ArrayLike) -> list[list[float | None]]:
     return [[_num(z.real), _num(z.imag)] for z in np.asarray(mu, dtype=complex)]
 
 
+#: a multiplier within this of 1 is the flow direction's: the trajectory nearly closes
+FLOW_MULTIPLIER_TOL = 1e-2
+
+
+def _has_flow_multiplier(pairs: list[list[float | None]]) -> bool:
+    """Whether a multiplier is within :data:`FLOW_MULTIPLIER_TOL` of 1.  A trajectory that
+    tends to an equilibrium has none; a near-periodic orbit has one, even where the Newton
+    correction slides onto an equilibrium (a helper's trial: an undamped centre, every
+    multiplier of modulus 1, its orbit kept for 50 periods, was called "no orbit")."""
+    return any(re is not None and im is not None and abs(complex(re, im) - 1.0)
+               <= FLOW_MULTIPLIER_TOL for re, im in pairs)
+
+
 def _phase_index(problem: DesignProblem, F0: FloatArray) -> int:
     name = getattr(problem.task, "momentum", "")
     if name in problem.state_names:
@@ -115,7 +129,8 @@ def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
     modulus), ``trivial_multiplier`` with ``trivial_alignment`` (|cos| between its
     eigenvector and ``F(x0)``), ``stability`` (one of :data:`VERDICTS`;
     ``"failed"`` if the integration failed, :data:`NO_ORBIT` if the correction below ends at
-    an equilibrium); ``corrected_orbit`` from
+    an equilibrium and no multiplier is the flow's, :func:`_has_flow_multiplier`);
+    ``corrected_orbit`` from
     :func:`differential_correction` with the study's momentum state fixed (``p(0)``);
     ``metrics``: ``closure`` ``||x(T) - x0||`` and ``period_drift`` over ``n_periods``.
     ``forms``: the design's closed forms (:meth:`pyidapbc.design.Design.closed_forms`) when
@@ -140,7 +155,8 @@ def analyze(problem: DesignProblem, vector: ArrayLike, n_periods: int = 15,
                 "trivial_alignment": None, "stability": FAILED}
     fixed = _phase_index(problem, F0)
     c = differential_correction(field_, Df, x0, T, fixed=fixed)
-    if c.equilibrium and out["stability"] != FAILED:
+    if c.equilibrium and out["stability"] != FAILED and \
+            not _has_flow_multiplier(out["floquet_multipliers"]):
         out["stability"] = NO_ORBIT  # multipliers of a trajectory into an equilibrium
     out["corrected_orbit"] = {
         "converged": c.converged,

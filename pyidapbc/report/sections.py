@@ -75,8 +75,9 @@ def _settings(results: Results) -> list[str]:
             f"{_dict_text(ident['parameters'])} only")))
     quick = str((s.get("output") or {}).get("dir", "")).endswith("-quick")  # Study.quick's mark
     note = ["A `--quick` smoke run: the values below are what ran (`study.json`); `study.toml` "
-            "is the file as given. Smaller search, 5 SLSQP iterations per pass, the plain "
-            "sparse path only (when listed), one long Ecos run.", ""] if quick else []
+            "is the file as given. Smaller search, 5 SLSQP iterations per pass, the sparse "
+            f"paths {refine.get('sparse_paths')} (plain only, when listed), one long Ecos "
+            "run.", ""] if quick else []
     return ["## Study settings", "", *note, *_table(rows, ("setting", "value"))]
 
 
