@@ -41,6 +41,8 @@ def small_study(tmp_path: Path, base: str = "regulation", population: int = 8,
             line = f"enabled = {'true' if refine else 'false'}"
         elif key == "max_iter":
             line = "max_iter = 3"
+        elif key == "sparse_iter":  # at most max_iter (more warns)
+            line = "sparse_iter = 3"
         elif key == "seed_hamiltonian":  # these runs test the machinery, not the design
             lines.append(line)
             line = "require_certificate = false"
