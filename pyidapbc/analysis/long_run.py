@@ -12,9 +12,10 @@ from numpy.typing import ArrayLike
 
 from .orbit import _num
 
-#: a long run whose drift exceeds this fraction of the orbit's amplitude does not keep the
-#: orbit: the study warns and the report says it in bold (a helper's trial: an exported SSP
-#: in Ecos drifted by 194 % of the amplitude in 50 periods, reported as status "ok")
+#: a long run in which some state's x_i(kT) moves from x_i(0) by more than this fraction of
+#: its amplitude does not return to x(0) (a shifted period or a moved orbit): the study
+#: warns and the report says it in bold (a helper's trial: an exported SSP in Ecos drifted
+#: by 194 % of the amplitude in 50 periods, reported as status "ok")
 DRIFT_LOUD = 0.1
 
 if TYPE_CHECKING:
