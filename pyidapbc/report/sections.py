@@ -290,16 +290,14 @@ def _designs(results: Results) -> list[str]:
                   "candidate and does NOT meet them.**", ""]
     path = d.get("sparse_path") or []
     names = list(dict.fromkeys(r.get("path", "") for r in path))
-    if names == [""]:  # a results folder from before the paths were named
-        return lines + ["Sparse refinement (prune, match again, refine), round by round:", "",
-                        *_table([row("good" if r.get("good") else "not good", r)
-                                 for r in path], header)]
     for k, name in enumerate(names):
         what = SPARSE_PATHS.get(name, name)
-        lines += [f"Sparse refinement, {name} path (prune, {what}match again, refine), round "
-                  "by round:" if k == 0 else f"No design of the {names[k - 1]} path is good, "
-                  f"so the {name} path ({what}match again, refine) was followed from the same "
-                  "start:", ""]
+        lines += ["Sparse refinement (prune, match again, refine), round by round:" if not name
+                  # "": a results folder from before the paths were named
+                  else f"Sparse refinement, {name} path (prune, {what}match again, refine), "
+                  "round by round:" if k == 0 else f"No design of the {names[k - 1]} path is "
+                  f"good, so the {name} path ({what}match again, refine) was followed from the "
+                  "same start:", ""]
         lines += _table([row("good" if r.get("good") else "not good", r) for r in path
                          if r.get("path", "") == name], header)
     listed = (results.study_dict.get("refine") or {}).get("sparse_paths") or []

@@ -119,6 +119,43 @@ def term_scores(problem: DesignProblem, theta: FloatArray) -> FloatArray:
     return np.abs(theta) * scale
 
 
+class FreeTermRefit:
+    """The refit of :func:`refit_free_terms` for the removals of one design (one level of
+    the path): the features on the trajectory ``X``, the design's ``f_d`` there and the
+    per-state weights are computed once; each call refits for one ``keep`` mask."""
+
+    def __init__(self, problem: DesignProblem, X: FloatArray, theta: FloatArray,
+                 masks: np.ndarray, free: np.ndarray) -> None:
+        self.problem, self.theta, self.masks, self.free = problem, theta, masks, free
+        tgt = problem.target
+        X = X[np.all(np.isfinite(X), axis=1)]
+        #: features, gradients, f_d of the design and the per-state weights on X
+        self._at: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+        if len(X):
+            Phi, dPhi = tgt.library.evaluate(X), tgt.library.gradient(X)
+            tgt.theta, tgt.masks = np.where(masks, theta, 0.0), masks
+            f_old = tgt.evaluate_features(Phi, dPhi).f_d
+            rms = np.sqrt(np.mean(f_old ** 2, axis=0))
+            w = 1.0 / np.maximum(rms, 1e-12 * max(float(np.max(rms)), 1e-300))
+            self._at = (Phi, dPhi, f_old, w)
+
+    def __call__(self, keep: np.ndarray) -> FloatArray:
+        out = np.where(keep, self.theta, 0.0)
+        cols = np.flatnonzero(keep & self.free)
+        if cols.size == 0 or self._at is None:
+            return out
+        Phi, dPhi, f_old, w = self._at
+        tgt = self.problem.target
+        tgt.theta, tgt.masks = out, keep
+        f_new = tgt.evaluate_features(Phi, dPhi).f_d
+        A = np.concatenate([tgt.h_map(Phi, dPhi), tgt.jr_jacobian(Phi, dPhi)],
+                           axis=2)[:, :, cols]
+        A = (A * w[None, :, None]).reshape(-1, cols.size)
+        b = ((f_old - f_new) * w).ravel()
+        out[cols] += np.linalg.lstsq(A, b, rcond=None)[0]
+        return np.clip(out, -self.problem.genome.bound, self.problem.genome.bound)
+
+
 def refit_free_terms(problem: DesignProblem, X: FloatArray, theta: FloatArray,
                      masks: np.ndarray, keep: np.ndarray, free: np.ndarray) -> FloatArray:
     """``theta`` without the terms ``masks & ~keep``, the kept :func:`free_terms` refit by
@@ -127,25 +164,8 @@ def refit_free_terms(problem: DesignProblem, X: FloatArray, theta: FloatArray,
     to its RMS): the refit of STLSQ after a threshold, for the coefficients the matching
     does not see (the inner problem re-matches the others).  One Gauss-Newton step: exact
     when the free terms are all in ``J_d``/``R_d`` or all in ``H_d`` (f_d is linear in
-    each)."""
-    tgt = problem.target
-    out = np.where(keep, theta, 0.0)
-    cols = np.flatnonzero(keep & free)
-    X = X[np.all(np.isfinite(X), axis=1)]
-    if cols.size == 0 or len(X) == 0:
-        return out
-    Phi, dPhi = tgt.library.evaluate(X), tgt.library.gradient(X)
-    tgt.theta, tgt.masks = np.where(masks, theta, 0.0), masks
-    f_old = tgt.evaluate_features(Phi, dPhi).f_d
-    tgt.theta, tgt.masks = out, keep
-    f_new = tgt.evaluate_features(Phi, dPhi).f_d
-    rms = np.sqrt(np.mean(f_old ** 2, axis=0))
-    w = 1.0 / np.maximum(rms, 1e-12 * max(float(np.max(rms)), 1e-300))
-    A = np.concatenate([tgt.h_map(Phi, dPhi), tgt.jr_jacobian(Phi, dPhi)], axis=2)[:, :, cols]
-    A = (A * w[None, :, None]).reshape(-1, cols.size)
-    b = ((f_old - f_new) * w).ravel()
-    out[cols] += np.linalg.lstsq(A, b, rcond=None)[0]
-    return np.clip(out, -problem.genome.bound, problem.genome.bound)
+    each).  Several removals of one design: :class:`FreeTermRefit`."""
+    return FreeTermRefit(problem, X, theta, masks, free)(keep)
 
 
 def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: Thresholds,
@@ -237,8 +257,9 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
         # a removal not taken before is tried after the others: it seldom works one term on
         order = [i for i in order if i not in deferred] + [i for i in order if i in deferred]
         # the removals refit the kept free terms along this design's trajectory
-        X = problem.simulate(problem.set_design(e.vector)).x if refit else None
-        free = free_terms(problem, theta, masks) if refit else None
+        refit_at = FreeTermRefit(problem, problem.simulate(problem.set_design(e.vector)).x,
+                                 theta, masks, free_terms(problem, theta, masks)) \
+            if refit else None
         # removals to try: the weakest k together, then single terms from the (k+1)-th
         # weakest up (the k weakest are not tried one by one at this level: measured on the
         # orbit study, trying them first ended at 12 terms instead of 10); once the design
@@ -252,8 +273,7 @@ def sparsify(evaluator: Evaluator, start: Evaluation, config: Any, thresholds: T
             drop = order[:k] if attempt == 0 else [order[k - 1 + attempt]]
             keep = masks.copy()
             keep[drop] = False
-            th = refit_free_terms(problem, X, theta, masks, keep, free) \
-                if X is not None and free is not None else np.where(keep, theta, 0.0)
+            th = refit_at(keep) if refit_at is not None else np.where(keep, theta, 0.0)
             pruned = problem.evaluate(genome.encode(th, keep, learned))
             counts["evaluations"] += 1
             if not (pruned.feasible and pruned.objectives["matching"] <= eps):
