@@ -12,6 +12,9 @@ from ..fmu.instance import FMIError
 from ..plant import Plant
 from .options import FloatArray
 
+#: The kernel's limits (``MAXN``, ``MAXM`` and ``MAXDEG`` in ``native/closed_loop.c``).
+MAX_STATES, MAX_INPUTS, MAX_DEGREE = 16, 8, 16
+
 
 class _Problem(ctypes.Structure):
     _fields_ = [
@@ -89,8 +92,20 @@ def monomial_recipe(E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 
 
 @cache
-def _kernel() -> ctypes.CDLL:
-    lib = native.load("closed_loop")
+def _kernel(shape: tuple[int, int, int, int] | None = None,
+            recipe: tuple[tuple[int, int, int], ...] = ()) -> ctypes.CDLL:
+    """The closed-loop kernel; with ``shape = (n, m, nJ, nR)`` the build specialized to it
+    (compile-time sizes), and with ``recipe`` (``(k, parent, var)`` per monomial, see
+    :func:`monomial_recipe`) its monomials as straight-line code: the same arithmetic as the
+    generic build (``CL_N``, ``CL_MONO`` in ``native/closed_loop.c``), compiled once per
+    shape and recipe and cached."""
+    defines = () if shape is None else tuple(zip(("CL_N", "CL_M", "CL_NJ", "CL_NR"), shape,
+                                                 strict=True))
+    lists: tuple[tuple[str, tuple[tuple[int, ...], ...]], ...] = ()
+    if recipe:
+        defines += (("CL_NX", len(recipe)),)
+        lists = (("CL_MONO", recipe),)
+    lib = native.load("closed_loop", defines, lists)
     lib.cl_simulate_sens.restype = ctypes.c_int
     lib.cl_simulate_sens.argtypes = [ctypes.POINTER(_Problem), ctypes.c_void_p, ctypes.c_double,
                                      ctypes.c_double, ctypes.c_int, *[ctypes.c_void_p] * 8]

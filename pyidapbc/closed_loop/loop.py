@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import time
+from itertools import accumulate, pairwise
 
 import numpy as np
 
@@ -12,7 +13,7 @@ from ..dictionary import PolynomialLibrary
 from ..fmu.instance import FMIError, ModelExchangeInstance
 from ..plant import Plant
 from ..target import TargetSystem
-from .kernel import _kernel, _Problem, _ptr, monomial_recipe
+from .kernel import MAX_DEGREE, MAX_INPUTS, MAX_STATES, _kernel, _Problem, _ptr, monomial_recipe
 from .options import STATUS, ClosedLoopResult, FloatArray, SimulationOptions
 
 
@@ -88,16 +89,27 @@ class ClosedLoop:
 
     # -- native engine -------------------------------------------------------------------------
     def _setup_native(self) -> None:
-        self._lib = _kernel()
+        s = self.target.structure
+        self._nJ = len(s.J_d_entries)
         lib = self.target.library
         self._feat = 0
         self._recipe: tuple[np.ndarray, ...] = ()
-        if isinstance(lib, PolynomialLibrary) and int(lib.exponents.max(initial=0)) <= 16:
+        if isinstance(lib, PolynomialLibrary) and int(lib.exponents.max(initial=0)) <= MAX_DEGREE:
             self._E = np.ascontiguousarray(lib.exponents, dtype=np.int32)
             self._recipe = monomial_recipe(lib.exponents)
         else:  # generated C for the library's features, gradients and Hessians
             self._E = np.zeros((lib.n_terms, self.plant.n), dtype=np.int32)
             self._feat = lib.c_features()
+        # the build specialized to this shape and recipe (the same numbers, faster), within
+        # the kernel's limits
+        shape = (self.plant.n, self.plant.m, self._nJ, len(s.R_d_entries))
+        if shape[0] <= MAX_STATES and shape[1] <= MAX_INPUTS:
+            parent, var = self._recipe[:2] if self._recipe else ((), ())
+            steps = tuple((k, int(a), int(b)) for k, (a, b) in enumerate(zip(parent, var,
+                                                                             strict=True)))
+            self._lib = _kernel(shape, steps)
+        else:
+            self._lib = _kernel()
         inst = self.plant.instance
         handles = inst.native_handles()
         fn = handles.functions
@@ -105,7 +117,6 @@ class ClosedLoop:
         self._u_vr = np.array(vrs["inputs"], dtype=np.uint32)
         self._der_vr = np.array(vrs["derivatives"], dtype=np.uint32)
         self._x_vr = np.array(vrs["states"], dtype=np.uint32)
-        s = self.target.structure
         self._J_ij = np.array(s.J_d_entries or [(0, 0)], dtype=np.int32)
         self._R_ij = np.array(s.R_d_entries or [(0, 0)], dtype=np.int32)
         p = _Problem()
@@ -143,15 +154,14 @@ class ClosedLoop:
         self._problem = p
 
     def _load_theta(self) -> None:
-        """The target's effective coefficients into the kernel's problem (kept alive here)."""
+        """The target's effective coefficients into the kernel's problem (kept alive here):
+        one array, the blocks H_d, J_d entries, R_d entries at their offsets (a block with no
+        entry is never read)."""
         T = len(self._E)
-        theta = np.ascontiguousarray(self.target.effective_theta.reshape(-1, T))
-        nJ = len(self.target.structure.J_d_entries)
-        self._th = (np.ascontiguousarray(theta[0]),
-                    np.ascontiguousarray(theta[1:1 + nJ]) if nJ else np.zeros(1),
-                    np.ascontiguousarray(theta[1 + nJ:]) if len(theta) > 1 + nJ else np.zeros(1))
+        self._th = np.ascontiguousarray(self.target.effective_theta, dtype=float)
+        base = self._th.ctypes.data
         p = self._problem
-        p.th_H, p.th_J, p.th_R = (_ptr(a) for a in self._th)
+        p.th_H, p.th_J, p.th_R = base, base + 8 * T, base + 8 * T * (1 + self._nJ)
 
     def _g_constant(self) -> bool:
         """True when the plant's ``g = dF/du`` does not depend on the state or time (from the
@@ -171,36 +181,35 @@ class ClosedLoop:
     def _simulate_native(self, x0: np.ndarray, t: FloatArray,
                          params: np.ndarray | None = None) -> ClosedLoopResult:
         n, m, N = self.plant.n, self.plant.m, len(t)
+        NP = 0 if params is None else len(params)
         self._load_theta()
         p = self._problem
-        X = np.full((N, n), np.nan)
-        U = np.full((N, m), np.nan)
-        ETA = np.full((N, n), np.nan)
-        info = np.zeros(5)
-        x0 = np.ascontiguousarray(x0, dtype=float)
-        tt = np.ascontiguousarray(t, dtype=float)
-        NP = 0 if params is None else len(params)
-        par = np.ascontiguousarray(params if NP else np.zeros(1), dtype=np.int32)
-        S = np.full((N, n, NP), np.nan) if NP else None
-        dU = np.full((N, m, NP), np.nan) if NP else None
-        dE = np.full((N, n, NP), np.nan) if NP else None
-        p.P, p.par = NP, _ptr(par)
+        # one block for the inputs and outputs: one pointer to take, not ten (about 1 us each);
+        # the kernel writes NaN where it writes nothing
+        sizes = (n, N, N * n, N * m, N * n, 5) + ((N * n * NP, N * m * NP, N * n * NP)
+                                                   if NP else ())
+        offsets = list(accumulate(sizes, initial=0))
+        buf = np.empty(offsets[-1])
+        base = buf.ctypes.data
+        at = [base + 8 * o for o in offsets[:-1]]
+        view = [buf[a:b] for a, b in pairwise(offsets)]
+        view[0][:] = x0
+        view[1][:] = t
+        if NP:
+            par = np.ascontiguousarray(params, dtype=np.int32)
+            p.P, p.par = NP, _ptr(par)
         start = time.perf_counter()
-        code = self._lib.cl_simulate_sens(
-            ctypes.byref(p), _ptr(x0), float(t[0]), float(t[-1]), N, _ptr(tt), _ptr(X),
-            _ptr(U), _ptr(ETA), _ptr(S) if S is not None else None,
-            _ptr(dU) if dU is not None else None, _ptr(dE) if dE is not None else None,
-            _ptr(info))
+        code = self._lib.cl_simulate_sens(ctypes.byref(p), at[0], float(t[0]), float(t[-1]),
+                                          N, *at[1:5], *(at[6:] if NP else (None,) * 3), at[5])
         wall = time.perf_counter() - start
         p.P = 0
         if STATUS[code] == "fmu_error":
             self._recover()
-        if NP:  # entries after a failure are NaN, like the state
-            done = int(info[4])
-            for a in (S, dU, dE):
-                if a is not None:
-                    a[done:] = np.nan
-        return ClosedLoopResult(t.copy(), X, U, ETA, STATUS[code], float(info[0]),
+        info = view[5]
+        S, dU, dE = ((view[6].reshape(N, n, NP), view[7].reshape(N, m, NP),
+                      view[8].reshape(N, n, NP)) if NP else (None, None, None))
+        return ClosedLoopResult(view[1], view[2].reshape(N, n), view[3].reshape(N, m),
+                                view[4].reshape(N, n), STATUS[code], float(info[0]),
                                 int(info[1]), int(info[2]), wall, S, dU, dE,
                                 tuple(int(v) for v in params) if params is not None else ())
 

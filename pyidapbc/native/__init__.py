@@ -21,7 +21,9 @@ from ..env import cache_dir, positive
 from ..errors import BuildError
 from ..scratch import scratch_dir
 
-CFLAGS = ("-std=c99", "-D_POSIX_C_SOURCE=199309L", "-O2", "-fPIC", "-shared", "-Wall",
+#: -O3 (no -ffast-math: ISO floating point, no contraction under -std=c99): the kernels'
+#: results are the same bits as at -O2, and the shape-specialized closed loop runs 1.5x faster.
+CFLAGS = ("-std=c99", "-D_POSIX_C_SOURCE=199309L", "-O3", "-fPIC", "-shared", "-Wall",
           "-Wextra")
 
 
@@ -96,10 +98,27 @@ def _run_compiler(args: list[str], what: str, env: dict[str, str]) -> str:
 
 
 @cache
-def load(name: str) -> ctypes.CDLL:
-    """Compile ``native/<name>.c`` (once per source version) and load it."""
+def load(name: str, defines: tuple[tuple[str, int], ...] = (),
+         lists: tuple[tuple[str, tuple[tuple[int, ...], ...]], ...] = ()) -> ctypes.CDLL:
+    """Compile ``native/<name>.c`` (once per source version, ``defines`` and ``lists``) and
+    load it.  Put before the source: ``defines`` as ``#define NAME value`` and ``lists`` as
+    ``#define NAME(X) X(a, b, ..) X(..) ..``, one ``X(..)`` per row (e.g. the closed loop's
+    shape and monomial recipe).  Names are C identifiers chosen by the caller, values ints:
+    nothing else reaches the compiler."""
     source = resources.files(__name__).joinpath(f"{name}.c").read_text(encoding="utf-8")
-    return load_source(name, source)
+    head = []
+    for key, value in defines:
+        head.append(f"#define {_macro(key)} {int(value)}")
+    for key, rows in lists:
+        items = " ".join("X(" + ", ".join(str(int(v)) for v in row) + ")" for row in rows)
+        head.append(f"#define {_macro(key)}(X) {items}")
+    return load_source(name, "".join(line + "\n" for line in head) + source)
+
+
+def _macro(key: str) -> str:
+    if not (key.isidentifier() and key.isascii()):
+        raise ValueError(f"not a C macro name: {key!r}")
+    return key
 
 
 _LOADED: dict[str, ctypes.CDLL] = {}

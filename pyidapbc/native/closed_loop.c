@@ -35,6 +35,32 @@ typedef int (*DirDerFn)(void *, const unsigned *, size_t, const unsigned *, size
 /* generated features: phi (T), dphi (T x n), d2phi (T x n x n, may be NULL) */
 typedef void (*FeatureFn)(const double *, double *, double *, double *);
 
+/* Shape specialization: compiled with CL_N, CL_M, CL_NJ and CL_NR defined (the state and
+ * input counts and the numbers of J_d and R_d entries), these sizes are compile-time
+ * constants, so that the compiler unrolls the small loops and keeps the accumulators of the
+ * target system in registers; the arithmetic, and so every result, is the same as in the
+ * generic kernel.  A specialized kernel refuses a problem of another shape (BAD_PROBLEM). */
+#ifdef CL_N
+#define PN(P) CL_N
+#define PM(P) CL_M
+#define PNJ(P) CL_NJ
+#define PNR(P) CL_NR
+#define SHAPE_OK(P) ((P)->n == CL_N && (P)->m == CL_M && (P)->nJ == CL_NJ && (P)->nR == CL_NR)
+#else
+#define PN(P) ((P)->n)
+#define PM(P) ((P)->m)
+#define PNJ(P) ((P)->nJ)
+#define PNR(P) ((P)->nR)
+#define SHAPE_OK(P) 1
+#endif
+/* With CL_MONO(X) defined as X(k, parent, var) for every monomial of the polynomial
+ * recipe (parent -1: the constant 1) and CL_NX their number, the monomials are straight-line
+ * code (the same products); a problem with another recipe is refused (BAD_PROBLEM). */
+#ifdef CL_MONO
+#define MONO_STEP(k, p, v) mono[k] = (p) < 0 ? 1.0 : mono[(p) < 0 ? 0 : (p)] * xl[v];
+#define MONO_CHECK(k, p, v) ok &= P->mono_parent[k] == (p) && P->mono_var[k] == (v);
+#endif
+
 #define MAXN 16
 #define MAXM 8
 #define MAXDEG 16
@@ -121,7 +147,7 @@ typedef struct {
 static void poly_features(const Problem *P, const double *x, double *phi, double *dphi,
                           double *d2phi, const int *list, int nl, const int *hlist, int nh) {
     double pw[MAXN][MAXDEG + 1];
-    const int n = P->n;
+    const int n = PN(P);
     for (int i = 0; i < n; i++) {
         pw[i][0] = 1.0;
         for (int d = 1; d <= MAXDEG; d++) pw[i][d] = pw[i][d - 1] * x[i];
@@ -183,20 +209,26 @@ static double dot(const double *a, const double *b, int T) {
     return s;
 }
 
+/* the n x n block of A to zero (a memset of all MAXN x MAXN would be most of the work) */
+static void zero_block(double A[MAXN][MAXN], int n) {
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) A[i][j] = 0.0;
+}
+
 /* M = J_d - R_d from the entry values C->vals (and L for the factor form) */
 static void assemble_M(Ctx *C) {
     const Problem *P = C->P;
-    const int n = P->n;
-    memset(C->M, 0, sizeof C->M);
-    for (int e = 0; e < P->nJ; e++) {
+    const int n = PN(P);
+    zero_block(C->M, n);
+    for (int e = 0; e < PNJ(P); e++) {
         int i = P->J_ij[2 * e], j = P->J_ij[2 * e + 1];
         C->M[i][j] += C->vals[e];
         C->M[j][i] -= C->vals[e];
     }
     if (P->R_factor) {
-        memset(C->L, 0, sizeof C->L);
-        for (int e = 0; e < P->nR; e++)
-            C->L[P->R_ij[2 * e]][P->R_ij[2 * e + 1]] = C->vals[P->nJ + e];
+        zero_block(C->L, n);
+        for (int e = 0; e < PNR(P); e++)
+            C->L[P->R_ij[2 * e]][P->R_ij[2 * e + 1]] = C->vals[PNJ(P) + e];
         for (int i = 0; i < n; i++)
             for (int j = 0; j < n; j++) {
                 double s = 0.0;
@@ -204,9 +236,9 @@ static void assemble_M(Ctx *C) {
                 C->M[i][j] -= s;
             }
     } else {
-        for (int e = 0; e < P->nR; e++) {
+        for (int e = 0; e < PNR(P); e++) {
             int i = P->R_ij[2 * e], j = P->R_ij[2 * e + 1];
-            double v = C->vals[P->nJ + e];
+            double v = C->vals[PNJ(P) + e];
             C->M[i][j] -= v;
             if (i != j) C->M[j][i] -= v;
         }
@@ -218,17 +250,26 @@ static void assemble_M(Ctx *C) {
  * (no gradient table of the features). */
 static void target_fast(Ctx *C, const double *x, double *f_d) {
     const Problem *P = C->P;
-    const int n = P->n, nE = P->nJ + P->nR;
+    const int n = PN(P), nE = PNJ(P) + PNR(P);
     double *mono = C->mono;
     if (P->nX > 0) { /* one pass over the monomials: (dH_d/dx, entries) = W' mono */
-        const int K = n + nE;
+        const int K = n + nE, nX = P->nX, n_rows = C->n_rows;
+        const int *parent = P->mono_parent, *var = P->mono_var, *rows = C->rows;
+        const double *W = C->W;
         double acc[MAXN + 2 * MAXN * MAXN];
-        for (int k = 0; k < P->nX; k++)
-            mono[k] = P->mono_parent[k] < 0 ? 1.0 : mono[P->mono_parent[k]] * x[P->mono_var[k]];
+#ifdef CL_MONO
+        double xl[MAXN]; /* a local copy: the stores into mono cannot change it */
+        for (int i = 0; i < n; i++) xl[i] = x[i];
+        (void)nX, (void)parent, (void)var;
+        CL_MONO(MONO_STEP)
+#else
+        for (int k = 0; k < nX; k++) /* locals: the stores into mono alias nothing here */
+            mono[k] = parent[k] < 0 ? 1.0 : mono[parent[k]] * x[var[k]];
+#endif
         for (int c = 0; c < K; c++) acc[c] = 0.0;
-        for (int q = 0; q < C->n_rows; q++) {
-            const double mv = mono[C->rows[q]];
-            const double *w = C->W + (size_t)C->rows[q] * K;
+        for (int q = 0; q < n_rows; q++) {
+            const double mv = mono[rows[q]];
+            const double *w = W + (size_t)rows[q] * K;
             for (int c = 0; c < K; c++) acc[c] += w[c] * mv;
         }
         for (int i = 0; i < n; i++) C->dH[i] = acc[i];
@@ -264,7 +305,7 @@ static void target_fast(Ctx *C, const double *x, double *f_d) {
 /* the sparse tables of target_fast for the current coefficients (once per simulation) */
 static int prepare_tables(Ctx *C) {
     const Problem *P = C->P;
-    const int n = P->n, T = P->T, nE = P->nJ + P->nR;
+    const int n = PN(P), T = P->T, nE = PNJ(P) + PNR(P);
     int cap_h = P->nX > 0 ? n * P->nX : T, cap_e = nE * T + 1;
     C->h_idx = malloc(sizeof(int) * (size_t)(cap_h + 1));
     C->h_val = malloc(sizeof(double) * (size_t)(cap_h + 1));
@@ -301,7 +342,7 @@ static int prepare_tables(Ctx *C) {
         for (int i = 0; i < n; i++)
             for (int x = 0; x < P->nX; x++) C->W[(size_t)x * K + i] = dense[i * P->nX + x];
         for (int e = 0; e < nE; e++) {
-            const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
+            const double *th = e < PNJ(P) ? P->th_J + e * T : P->th_R + (e - PNJ(P)) * T;
             for (int k = 0; k < T; k++) C->W[(size_t)P->term_mono[k] * K + n + e] += th[k];
         }
         C->n_rows = 0;
@@ -321,7 +362,7 @@ static int prepare_tables(Ctx *C) {
     }
     q = 0;
     for (int e = 0; e < nE; e++) {
-        const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
+        const double *th = e < PNJ(P) ? P->th_J + e * T : P->th_R + (e - PNJ(P)) * T;
         C->e_start[e] = q;
         for (int k = 0; k < T; k++)
             if (th[k] != 0.0) {
@@ -336,7 +377,7 @@ static int prepare_tables(Ctx *C) {
 /* the term lists of the derivative path (once per simulation with sensitivities) */
 static int prepare_terms(Ctx *C) {
     const Problem *P = C->P;
-    const int T = P->T, nE = P->nJ + P->nR;
+    const int T = P->T, nE = PNJ(P) + PNR(P);
     char *mark = calloc((size_t)T, 1);
     C->need = malloc(sizeof(int) * (size_t)T);
     C->hk = malloc(sizeof(int) * (size_t)T);
@@ -351,7 +392,7 @@ static int prepare_terms(Ctx *C) {
             C->hk[C->n_hk++] = k;
         }
     for (int e = 0; e < nE; e++) {
-        const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
+        const double *th = e < PNJ(P) ? P->th_J + e * T : P->th_R + (e - PNJ(P)) * T;
         for (int k = 0; k < T; k++) mark[k] |= th[k] != 0.0;
     }
     for (int p = 0; p < P->P; p++)
@@ -379,7 +420,7 @@ static void free_tables(Ctx *C) {
 /* f_d = (J_d - R_d) dH_d/dx; with deriv also df_d/dx and the entry gradients */
 static void target(Ctx *C, const double *x, double *f_d, int deriv) {
     const Problem *P = C->P;
-    const int n = P->n, T = P->T, nE = P->nJ + P->nR;
+    const int n = PN(P), T = P->T, nE = PNJ(P) + PNR(P);
     if (!deriv) {
         target_fast(C, x, f_d);
         return;
@@ -409,7 +450,7 @@ static void target(Ctx *C, const double *x, double *f_d, int deriv) {
             }
             continue;
         }
-        const double *th = e < P->nJ ? P->th_J + e * T : P->th_R + (e - P->nJ) * T;
+        const double *th = e < PNJ(P) ? P->th_J + e * T : P->th_R + (e - PNJ(P)) * T;
         C->vals[e] = dot(th, phi, T);
         for (int j = 0; j < n; j++) {
             double s = 0.0;
@@ -436,17 +477,17 @@ static void target(Ctx *C, const double *x, double *f_d, int deriv) {
         }
     for (int j = 0; j < n; j++) {
         double dM[MAXN][MAXN];
-        memset(dM, 0, sizeof dM);
-        for (int e = 0; e < P->nJ; e++) {
+        zero_block(dM, n);
+        for (int e = 0; e < PNJ(P); e++) {
             int a = P->J_ij[2 * e], b = P->J_ij[2 * e + 1];
             dM[a][b] += C->dvals[e * n + j];
             dM[b][a] -= C->dvals[e * n + j];
         }
         if (P->R_factor) {
             double dL[MAXN][MAXN];
-            memset(dL, 0, sizeof dL);
-            for (int e = 0; e < P->nR; e++)
-                dL[P->R_ij[2 * e]][P->R_ij[2 * e + 1]] = C->dvals[(P->nJ + e) * n + j];
+            zero_block(dL, n);
+            for (int e = 0; e < PNR(P); e++)
+                dL[P->R_ij[2 * e]][P->R_ij[2 * e + 1]] = C->dvals[(PNJ(P) + e) * n + j];
             for (int a = 0; a < n; a++)
                 for (int b = 0; b < n; b++) {
                     double s = 0.0;
@@ -454,9 +495,9 @@ static void target(Ctx *C, const double *x, double *f_d, int deriv) {
                     dM[a][b] -= s;
                 }
         } else {
-            for (int e = 0; e < P->nR; e++) {
+            for (int e = 0; e < PNR(P); e++) {
                 int a = P->R_ij[2 * e], b = P->R_ij[2 * e + 1];
-                double v = C->dvals[(P->nJ + e) * n + j];
+                double v = C->dvals[(PNJ(P) + e) * n + j];
                 dM[a][b] -= v;
                 if (a != b) dM[b][a] -= v;
             }
@@ -472,7 +513,7 @@ static void target(Ctx *C, const double *x, double *f_d, int deriv) {
 /* df_d/dp for the sensitivity parameters (n x P, row-major by state) */
 static void target_params(Ctx *C) {
     const Problem *P = C->P;
-    const int n = P->n, T = P->T, NP = P->P;
+    const int n = PN(P), T = P->T, NP = P->P;
     for (int p = 0; p < NP; p++) {
         double col[MAXN];
         memset(col, 0, sizeof col);
@@ -486,12 +527,12 @@ static void target_params(Ctx *C) {
                     for (int l = 0; l < n; l++) s += C->M[i][l] * C->dphi[k * n + l];
                     col[i] = s;
                 }
-            } else if (b <= P->nJ) {
+            } else if (b <= PNJ(P)) {
                 int i = P->J_ij[2 * (b - 1)], j = P->J_ij[2 * (b - 1) + 1];
                 col[i] += ph * C->dH[j];
                 col[j] -= ph * C->dH[i];
             } else {
-                int e = b - 1 - P->nJ;
+                int e = b - 1 - PNJ(P);
                 int i = P->R_ij[2 * e], j = P->R_ij[2 * e + 1];
                 if (!P->R_factor) {
                     col[i] -= ph * C->dH[j];
@@ -545,6 +586,14 @@ static int gram_inverse(int n, int m, const double *g, double out[MAXM][MAXM]) {
 
 /* least squares u = argmin |g u - d| by the normal equations (m is small) */
 static int solve_lsq(int n, int m, const double *g, const double *d, double *u) {
+    if (m == 1) { /* one input: u = g'd / g'g, the same operations as the elimination below */
+        double gg = 0.0, gd = 0.0;
+        for (int i = 0; i < n; i++) gg += g[i] * g[i];
+        for (int i = 0; i < n; i++) gd += g[i] * d[i];
+        if (!(fabs(gg) > 1e-300)) return -1;
+        u[0] = gd / gg;
+        return 0;
+    }
     double A[MAXM][MAXM + 1];
     for (int a = 0; a < m; a++) {
         for (int b = 0; b < m; b++) {
@@ -579,7 +628,7 @@ static int solve_lsq(int n, int m, const double *g, const double *d, double *u) 
 
 /* f = F(x, 0) and g = dF/du at (t, x) into f, g */
 static int plant_f_g(const Problem *P, double t, const double *x, double *f, double *g) {
-    const int n = P->n, m = P->m;
+    const int n = PN(P), m = PM(P);
     double col[MAXN], u[MAXM], one = 1.0;
     int s = 0;
     s |= ((SetTimeFn)P->set_time)(P->component, t);
@@ -598,7 +647,7 @@ static int plant_f_g(const Problem *P, double t, const double *x, double *f, dou
  * A = dF/dx + g du/dx and du/dp; needs target(.., deriv = 1) done. */
 static int sensitivity_part(Ctx *C, double t, const double *x) {
     const Problem *P = C->P;
-    const int n = P->n, m = P->m, NP = P->P;
+    const int n = PN(P), m = PM(P), NP = P->P;
     double one = 1.0, col[MAXN];
     int s = 0;
     for (int j = 0; j < n; j++) {
@@ -607,7 +656,8 @@ static int sensitivity_part(Ctx *C, double t, const double *x) {
     }
     if (s > 1) return FMU_ERROR;
     if (gram_inverse(n, m, C->g, C->GtG_inv) != 0) return NONFINITE;
-    memset(C->dg, 0, sizeof C->dg);
+    for (int j = 0; j < n; j++) /* the used block only (all of dg is 16 KiB) */
+        for (int k = 0; k < n * m; k++) C->dg[j][k] = 0.0;
     if (!P->g_const) { /* central differences of g only, then back to (x, u) */
         for (int j = 0; j < n; j++) {
             double xp[MAXN], fp[MAXN], gp[MAXN * MAXM], gm[MAXN * MAXM];
@@ -676,7 +726,7 @@ static int sensitivity_part(Ctx *C, double t, const double *x) {
  * y = (x, S) (S n x P row-major), dy = (x', S'). */
 static int rhs(Ctx *C, double t, const double *y, double *dy) {
     const Problem *P = C->P;
-    const int n = P->n, m = P->m, NP = P->P;
+    const int n = PN(P), m = PM(P), NP = P->P;
     double f_d[MAXN];
     int s = 0;
     C->n_rhs++;
@@ -736,7 +786,7 @@ static int rhs(Ctx *C, double t, const double *y, double *dy) {
 static int outputs(Ctx *C, double t, const double *y, double *u, double *eta, double *dU,
                    double *dEta) {
     const Problem *P = C->P;
-    const int n = P->n, m = P->m, NP = P->P;
+    const int n = PN(P), m = PM(P), NP = P->P;
     int s = rhs(C, t, y, C->scratch); /* x' (and S') are not needed here */
     if (s != OK) return s;
     memcpy(u, C->u, sizeof(double) * (size_t)m);
@@ -817,59 +867,27 @@ static int dp_stages(Ctx *C, int N, double t, double h, Work *w) {
     return rhs(C, t + h, w->xn, w->k7);
 }
 
-/* Simulate from x0 over [t0, t_end]; write x, u, eta at the nt output times (ascending,
- * within [t0, t_end]) and, with P > 0, S (nt x n x P), dU (nt x m x P), dEta (nt x n x P).
- * info: [t reached, rhs calls, accepted steps, rejected steps, outputs written]. */
-int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end, int nt,
-                     const double *t_out, double *X, double *U, double *ETA, double *Sout,
-                     double *dU, double *dEta, double *info) {
-    const int n = P->n, NP = P->P, N = n * (1 + (P->P > 0 ? P->P : 0));
-    if (n > MAXN || P->m > MAXM || n < 1 || P->m < 1 || P->T < 1 || NP < 0) return BAD_PROBLEM;
-    if (!P->feat && !P->E) return BAD_PROBLEM;
-    if (!P->feat)
-        for (int k = 0; k < P->T * n; k++)
-            if (P->E[k] < 0 || P->E[k] > MAXDEG) return BAD_PROBLEM;
-    if (NP > 0 && (P->plant_component || !P->x_vr || !P->par)) return BAD_PROBLEM;
-    for (int p = 0; p < NP; p++) {
-        int q = P->par[p];
-        if (q >= (1 + P->nJ + P->nR) * P->T || q < -n) return BAD_PROBLEM;
-    }
-    Ctx C;
-    memset(&C, 0, sizeof C);
-    C.P = P;
-    const int nE = P->nJ + P->nR;
-    double *pool = calloc((size_t)P->T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
-                          (size_t)(n + P->m) * (NP + 1) + (size_t)N * 17, sizeof(double));
-    if (!pool) return NO_MEMORY;
-    double *q = pool;
-    C.phi = q; q += P->T;
-    C.dphi = q; q += (size_t)P->T * n;
-    C.d2phi = q; q += (size_t)P->T * n * n;
-    C.vals = q; q += nE + 1;
-    C.dvals = q; q += (size_t)(nE + 1) * n;
-    C.dfd_dp = q; q += (size_t)n * (NP + 1);
-    C.du_dp = q; q += (size_t)P->m * (NP + 1);
-    C.scratch = q; q += N;
-    Work w;
-    double **slots[] = {&w.x, &w.k1, &w.k2, &w.k3, &w.k4, &w.k5, &w.k6, &w.k7, &w.y, &w.xn,
-                        &w.r[0], &w.r[1], &w.r[2], &w.r[3], &w.r[4]};
-    for (size_t s = 0; s < sizeof slots / sizeof slots[0]; s++) {
-        *slots[s] = q;
-        q += N;
-    }
-    if (P->nX > 0 && (!P->mono_parent || !P->mono_var || !P->term_mono || !P->dmono || !P->E)) {
-        free(pool);
-        return BAD_PROBLEM;
-    }
-    if (prepare_tables(&C) != 0 || prepare_terms(&C) != 0) {
-        free_tables(&C);
-        free(pool);
-        return NO_MEMORY;
-    }
+/* what one run reads and writes (see cl_simulate_sens) */
+typedef struct {
+    const double *x0, *t_out;
+    double t0, t_end;
+    int nt;
+    double *X, *U, *ETA, *Sout, *dU, *dEta;
+} Run;
+
+/* The step loop: Dormand-Prince 5(4) over [t0, t_end] with outputs on the grid; N: the
+ * length of y = (x, S).  info: [t reached, rhs calls, accepted steps, rejected steps,
+ * outputs written]. */
+static inline int integrate(Ctx *C, Work *w, const Run *io, const int N, double *info) {
+    const Problem *P = C->P;
+    const int n = PN(P), NP = P->P, nt = io->nt;
+    const double *x0 = io->x0, *t_out = io->t_out, t0 = io->t0, t_end = io->t_end;
+    double *X = io->X, *U = io->U, *ETA = io->ETA, *Sout = io->Sout, *dU = io->dU,
+           *dEta = io->dEta;
     const double start = now();
     double t = t0, h = P->h0 > 0 ? P->h0 : 1e-3 * (t_end - t0);
     int steps = 0, rejects = 0, iout = 0, status = OK;
-    double *x = w.x;
+    double *x = w->x;
     memcpy(x, x0, sizeof(double) * (size_t)n);
     for (int p = 0; p < NP; p++) /* S(0) = dx0/dp */
         if (P->par[p] < 0) x[n + (-1 - P->par[p]) * NP + p] = 1.0;
@@ -879,22 +897,25 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
     do {                                                                                     \
         memcpy(X + iout * n, yy, sizeof(double) * (size_t)n);                                \
         if (NP > 0) memcpy(Sout + (size_t)iout * n * NP, (yy) + n, sizeof(double) * (size_t)n * NP); \
-        status = outputs(&C, tt, yy, U + iout * P->m, ETA + iout * n,                        \
-                         NP > 0 ? dU + (size_t)iout * P->m * NP : NULL,                      \
+        status = outputs(C, tt, yy, U + iout * PM(P), ETA + iout * n,                        \
+                         NP > 0 ? dU + (size_t)iout * PM(P) * NP : NULL,                      \
                          NP > 0 ? dEta + (size_t)iout * n * NP : NULL);                      \
         iout++;                                                                              \
     } while (0)
-    if (status == OK) status = rhs(&C, t, x, w.k1);
+    if (status == OK) status = rhs(C, t, x, w->k1);
     while (status == OK && iout < nt && t_out[iout] <= t0) OUT(t0, x); /* outputs at t0 */
     const int Nerr = P->sens_error ? N : n;
     while (status == OK && t < t_end) {
         if (steps + rejects >= P->max_steps) { status = MAX_STEPS; break; }
-        if (P->budget > 0 && now() - start > P->budget) { status = BUDGET; break; }
+        if (P->budget > 0 && ((steps + rejects) & 15) == 0 && now() - start > P->budget) {
+            status = BUDGET;
+            break;
+        }
         if (P->max_step > 0 && h > P->max_step) h = P->max_step;
         if (t_end - t <= 1e-13 * fmax(1.0, fabs(t_end))) { t = t_end; break; }
         if (t + h > t_end) h = t_end - t;
         if (h < 1e-14 * fmax(1.0, fabs(t))) { status = STEP_COLLAPSE; break; }
-        int fail = dp_stages(&C, N, t, h, &w);
+        int fail = dp_stages(C, N, t, h, w);
         if (fail == NONFINITE) { /* retry with a smaller step */
             h *= 0.25;
             rejects++;
@@ -906,9 +927,9 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         }
         double err = 0.0;
         for (int i = 0; i < Nerr; i++) {
-            double e = h * (E1 * w.k1[i] + E3 * w.k3[i] + E4 * w.k4[i] + E5 * w.k5[i] +
-                            E6 * w.k6[i] + E7 * w.k7[i]);
-            double sc = P->atol + P->rtol * fmax(fabs(x[i]), fabs(w.xn[i]));
+            double e = h * (E1 * w->k1[i] + E3 * w->k3[i] + E4 * w->k4[i] + E5 * w->k5[i] +
+                            E6 * w->k6[i] + E7 * w->k7[i]);
+            double sc = P->atol + P->rtol * fmax(fabs(x[i]), fabs(w->xn[i]));
             err += (e / sc) * (e / sc);
         }
         err = sqrt(err / Nerr);
@@ -926,27 +947,27 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         }
         /* accepted: dense output on [t, t + h] */
         for (int i = 0; i < N; i++) {
-            w.r[0][i] = x[i];
-            w.r[1][i] = w.xn[i] - x[i];
-            w.r[2][i] = h * w.k1[i] - w.r[1][i];
-            w.r[3][i] = w.r[1][i] - h * w.k7[i] - w.r[2][i];
-            w.r[4][i] = h * (D1 * w.k1[i] + D3 * w.k3[i] + D4 * w.k4[i] + D5 * w.k5[i] +
-                             D6 * w.k6[i] + D7 * w.k7[i]);
+            w->r[0][i] = x[i];
+            w->r[1][i] = w->xn[i] - x[i];
+            w->r[2][i] = h * w->k1[i] - w->r[1][i];
+            w->r[3][i] = w->r[1][i] - h * w->k7[i] - w->r[2][i];
+            w->r[4][i] = h * (D1 * w->k1[i] + D3 * w->k3[i] + D4 * w->k4[i] + D5 * w->k5[i] +
+                             D6 * w->k6[i] + D7 * w->k7[i]);
         }
         double t_new = (t + h >= t_end) ? t_end : t + h;
         while (iout < nt && t_out[iout] <= t_new) {
             double th = (t_out[iout] - t) / h, th1 = 1.0 - th;
-            double *yo = w.y; /* the stages are done: y is free */
+            double *yo = w->y; /* the stages are done: y is free */
             for (int i = 0; i < N; i++)
-                yo[i] = w.r[0][i] + th * (w.r[1][i] + th1 * (w.r[2][i] + th * (w.r[3][i] +
-                                                                               th1 * w.r[4][i])));
+                yo[i] = w->r[0][i] + th * (w->r[1][i] + th1 * (w->r[2][i] + th * (w->r[3][i] +
+                                                                               th1 * w->r[4][i])));
             OUT(t_out[iout], yo);
             if (status != OK) break;
         }
         if (status != OK) break;
         t = t_new;
-        memcpy(x, w.xn, sizeof(double) * (size_t)N);
-        memcpy(w.k1, w.k7, sizeof(double) * (size_t)N);
+        memcpy(x, w->xn, sizeof(double) * (size_t)N);
+        memcpy(w->k1, w->k7, sizeof(double) * (size_t)N);
         steps++;
         for (int i = 0; i < n; i++)
             if (x[i] < P->lo[i] || x[i] > P->hi[i]) status = DOMAIN;
@@ -955,10 +976,82 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
     while (status == OK && iout < nt && t_out[iout] <= t_end * (1 + 1e-13)) OUT(t, x); /* t_end */
 #undef OUT
     info[0] = t;
-    info[1] = (double)C.n_rhs;
+    info[1] = (double)C->n_rhs;
     info[2] = steps;
     info[3] = rejects;
     info[4] = iout;
+    return status;
+}
+
+/* Simulate from x0 over [t0, t_end]; write x, u, eta at the nt output times (ascending,
+ * within [t0, t_end]) and, with P > 0, S (nt x n x P), dU (nt x m x P), dEta (nt x n x P);
+ * what is not written (after a failure) is NaN.
+ * info: [t reached, rhs calls, accepted steps, rejected steps, outputs written]. */
+int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end, int nt,
+                     const double *t_out, double *X, double *U, double *ETA, double *Sout,
+                     double *dU, double *dEta, double *info) {
+    const int n = PN(P), NP = P->P, N = n * (1 + (P->P > 0 ? P->P : 0));
+    if (!SHAPE_OK(P) || n > MAXN || P->m > MAXM || n < 1 || P->m < 1 || P->T < 1 || NP < 0)
+        return BAD_PROBLEM;
+    if (!P->feat && !P->E) return BAD_PROBLEM;
+    if (!P->feat)
+        for (int k = 0; k < P->T * n; k++)
+            if (P->E[k] < 0 || P->E[k] > MAXDEG) return BAD_PROBLEM;
+    if (NP > 0 && (P->plant_component || !P->x_vr || !P->par)) return BAD_PROBLEM;
+    for (int p = 0; p < NP; p++) {
+        int q = P->par[p];
+        if (q >= (1 + P->nJ + P->nR) * P->T || q < -n) return BAD_PROBLEM;
+    }
+    /* every output NaN until written (a failed run leaves the rest NaN) */
+    for (size_t k = 0; k < (size_t)nt * n; k++) X[k] = ETA[k] = NAN;
+    for (size_t k = 0; k < (size_t)nt * PM(P); k++) U[k] = NAN;
+    for (size_t k = 0; NP > 0 && k < (size_t)nt * n * NP; k++) Sout[k] = dEta[k] = NAN;
+    for (size_t k = 0; NP > 0 && k < (size_t)nt * PM(P) * NP; k++) dU[k] = NAN;
+    Ctx C;
+    memset(&C, 0, sizeof C);
+    C.P = P;
+    const int nE = PNJ(P) + PNR(P);
+    double *pool = calloc((size_t)P->T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
+                          (size_t)(n + PM(P)) * (NP + 1) + (size_t)N * 17, sizeof(double));
+    if (!pool) return NO_MEMORY;
+    double *q = pool;
+    C.phi = q; q += P->T;
+    C.dphi = q; q += (size_t)P->T * n;
+    C.d2phi = q; q += (size_t)P->T * n * n;
+    C.vals = q; q += nE + 1;
+    C.dvals = q; q += (size_t)(nE + 1) * n;
+    C.dfd_dp = q; q += (size_t)n * (NP + 1);
+    C.du_dp = q; q += (size_t)PM(P) * (NP + 1);
+    C.scratch = q; q += N;
+    Work w;
+    double **slots[] = {&w.x, &w.k1, &w.k2, &w.k3, &w.k4, &w.k5, &w.k6, &w.k7, &w.y, &w.xn,
+                        &w.r[0], &w.r[1], &w.r[2], &w.r[3], &w.r[4]};
+    for (size_t s = 0; s < sizeof slots / sizeof slots[0]; s++) {
+        *slots[s] = q;
+        q += N;
+    }
+    if (P->nX > 0 && (!P->mono_parent || !P->mono_var || !P->term_mono || !P->dmono || !P->E)) {
+        free(pool);
+        return BAD_PROBLEM;
+    }
+#ifdef CL_MONO
+    {
+        int ok = P->nX == CL_NX;
+        if (ok) { CL_MONO(MONO_CHECK) }
+        if (!ok) {
+            free(pool);
+            return BAD_PROBLEM;
+        }
+    }
+#endif
+    if (prepare_tables(&C) != 0 || prepare_terms(&C) != 0) {
+        free_tables(&C);
+        free(pool);
+        return NO_MEMORY;
+    }
+    const Run io = {x0, t_out, t0, t_end, nt, X, U, ETA, Sout, dU, dEta};
+    /* the state-only run with N = n a compile-time constant in a specialized build */
+    const int status = NP == 0 ? integrate(&C, &w, &io, PN(P), info) : integrate(&C, &w, &io, N, info);
     free_tables(&C);
     free(pool);
     return status;
@@ -977,8 +1070,9 @@ int cl_simulate(const Problem *P, const double *x0, double t0, double t_end, int
  * dg/dx = 0 for a constant g, else central differences of g. */
 int cl_jacobian(const Problem *P, double t, const double *x, double *A, double *u,
                 double *f_d) {
-    const int n = P->n, m = P->m, nE = P->nJ + P->nR;
-    if (n > MAXN || m > MAXM || n < 1 || m < 1 || P->T < 1 || !P->x_vr) return BAD_PROBLEM;
+    const int n = PN(P), m = PM(P), nE = PNJ(P) + PNR(P);
+    if (!SHAPE_OK(P) || n > MAXN || m > MAXM || n < 1 || m < 1 || P->T < 1 || !P->x_vr)
+        return BAD_PROBLEM;
     if (!P->feat && !P->E) return BAD_PROBLEM;
     Problem Q = *P;
     Q.P = 0;
@@ -1022,9 +1116,10 @@ int cl_jacobian(const Problem *P, double t, const double *x, double *A, double *
 
 /* f(x) and g(x) for N states in one call (the matching sample): F (N x n), G (N x n x m). */
 int cl_f_g(const Problem *P, int N, const double *X, double t, double *F, double *G) {
+    if (!SHAPE_OK(P)) return BAD_PROBLEM;
     for (int k = 0; k < N; k++)
-        if (plant_f_g(P, t, X + (size_t)k * P->n, F + (size_t)k * P->n,
-                      G + (size_t)k * P->n * P->m) != OK)
+        if (plant_f_g(P, t, X + (size_t)k * PN(P), F + (size_t)k * PN(P),
+                      G + (size_t)k * PN(P) * PM(P)) != OK)
             return FMU_ERROR;
     return OK;
 }
