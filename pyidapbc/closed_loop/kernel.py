@@ -93,18 +93,24 @@ def monomial_recipe(E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 
 @cache
 def _kernel(shape: tuple[int, int, int, int] | None = None,
-            recipe: tuple[tuple[int, int, int], ...] = ()) -> ctypes.CDLL:
+            recipe: tuple[tuple[int, int, int], ...] = (),
+            entries: tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...]] | None = None,
+            ) -> ctypes.CDLL:
     """The closed-loop kernel; with ``shape = (n, m, nJ, nR)`` the build specialized to it
-    (compile-time sizes), and with ``recipe`` (``(k, parent, var)`` per monomial, see
-    :func:`monomial_recipe`) its monomials as straight-line code: the same arithmetic as the
-    generic build (``CL_N``, ``CL_MONO`` in ``native/closed_loop.c``), compiled once per
-    shape and recipe and cached."""
+    (compile-time sizes), with ``recipe`` (``(k, parent, var)`` per monomial, see
+    :func:`monomial_recipe`) its monomials as straight-line code, and with ``entries`` (the
+    J_d and R_d entries ``(i, j)``) the assembly of ``J_d - R_d`` too: the same arithmetic as
+    the generic build (``CL_N``, ``CL_MONO``, ``CL_J`` in ``native/closed_loop.c``), compiled
+    once per specialization and cached."""
     defines = () if shape is None else tuple(zip(("CL_N", "CL_M", "CL_NJ", "CL_NR"), shape,
                                                  strict=True))
     lists: tuple[tuple[str, tuple[tuple[int, ...], ...]], ...] = ()
     if recipe:
         defines += (("CL_NX", len(recipe)),)
-        lists = (("CL_MONO", recipe),)
+        lists += (("CL_MONO", recipe),)
+    if entries is not None:
+        for key, ij in zip(("CL_J", "CL_R"), entries, strict=True):
+            lists += ((key, tuple((e, i, j) for e, (i, j) in enumerate(ij))),)
     lib = native.load("closed_loop", defines, lists)
     lib.cl_simulate_sens.restype = ctypes.c_int
     lib.cl_simulate_sens.argtypes = [ctypes.POINTER(_Problem), ctypes.c_void_p, ctypes.c_double,

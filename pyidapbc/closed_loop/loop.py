@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ctypes
 import time
-from itertools import accumulate, pairwise
 
 import numpy as np
 
@@ -91,6 +90,7 @@ class ClosedLoop:
     def _setup_native(self) -> None:
         s = self.target.structure
         self._nJ = len(s.J_d_entries)
+        self._th: np.ndarray | None = None
         lib = self.target.library
         self._feat = 0
         self._recipe: tuple[np.ndarray, ...] = ()
@@ -107,7 +107,8 @@ class ClosedLoop:
             parent, var = self._recipe[:2] if self._recipe else ((), ())
             steps = tuple((k, int(a), int(b)) for k, (a, b) in enumerate(zip(parent, var,
                                                                              strict=True)))
-            self._lib = _kernel(shape, steps)
+            entries = (tuple(map(tuple, s.J_d_entries)), tuple(map(tuple, s.R_d_entries)))
+            self._lib = _kernel(shape, steps, entries)
         else:
             self._lib = _kernel()
         inst = self.plant.instance
@@ -156,12 +157,15 @@ class ClosedLoop:
     def _load_theta(self) -> None:
         """The target's effective coefficients into the kernel's problem (kept alive here):
         one array, the blocks H_d, J_d entries, R_d entries at their offsets (a block with no
-        entry is never read)."""
+        entry is never read); done again only when the target's coefficients were set."""
+        th = self.target.effective_theta_shared
+        if th is self._th:
+            return
         T = len(self._E)
-        self._th = np.ascontiguousarray(self.target.effective_theta, dtype=float)
-        base = self._th.ctypes.data
+        base = th.ctypes.data
         p = self._problem
         p.th_H, p.th_J, p.th_R = base, base + 8 * T, base + 8 * T * (1 + self._nJ)
+        self._th = th
 
     def _g_constant(self) -> bool:
         """True when the plant's ``g = dF/du`` does not depend on the state or time (from the
@@ -184,33 +188,40 @@ class ClosedLoop:
         NP = 0 if params is None else len(params)
         self._load_theta()
         p = self._problem
-        # one block for the inputs and outputs: one pointer to take, not ten (about 1 us each);
-        # the kernel writes NaN where it writes nothing
-        sizes = (n, N, N * n, N * m, N * n, 5) + ((N * n * NP, N * m * NP, N * n * NP)
-                                                   if NP else ())
-        offsets = list(accumulate(sizes, initial=0))
-        buf = np.empty(offsets[-1])
-        base = buf.ctypes.data
-        at = [base + 8 * o for o in offsets[:-1]]
-        view = [buf[a:b] for a, b in pairwise(offsets)]
-        view[0][:] = x0
-        view[1][:] = t
+        # one block [x0 | t | x | u | eta | info | S | dU | dEta]: one pointer to take, not
+        # ten (about 1 us each); the kernel writes NaN where it writes nothing
+        o_t = n
+        o_x = o_t + N
+        o_u = o_x + N * n
+        o_e = o_u + N * m
+        o_i = o_e + N * n
+        o_s = o_i + 5
+        o_du = o_s + N * n * NP
+        o_de = o_du + N * m * NP
+        buf = np.empty(o_de + N * n * NP)
+        buf[:n] = x0
+        buf[o_t:o_x] = t
+        b = buf.ctypes.data
+        sens: tuple[int | None, ...] = (None, None, None)
         if NP:
             par = np.ascontiguousarray(params, dtype=np.int32)
             p.P, p.par = NP, _ptr(par)
+            sens = (b + 8 * o_s, b + 8 * o_du, b + 8 * o_de)
         start = time.perf_counter()
-        code = self._lib.cl_simulate_sens(ctypes.byref(p), at[0], float(t[0]), float(t[-1]),
-                                          N, *at[1:5], *(at[6:] if NP else (None,) * 3), at[5])
+        code = self._lib.cl_simulate_sens(ctypes.byref(p), b, float(t[0]), float(t[-1]), N,
+                                          b + 8 * o_t, b + 8 * o_x, b + 8 * o_u, b + 8 * o_e,
+                                          *sens, b + 8 * o_i)
         wall = time.perf_counter() - start
         p.P = 0
-        if STATUS[code] == "fmu_error":
+        status = STATUS[code]
+        if status == "fmu_error":
             self._recover()
-        info = view[5]
-        S, dU, dE = ((view[6].reshape(N, n, NP), view[7].reshape(N, m, NP),
-                      view[8].reshape(N, n, NP)) if NP else (None, None, None))
-        return ClosedLoopResult(view[1], view[2].reshape(N, n), view[3].reshape(N, m),
-                                view[4].reshape(N, n), STATUS[code], float(info[0]),
-                                int(info[1]), int(info[2]), wall, S, dU, dE,
+        info = buf[o_i:o_s]
+        S, dU, dE = ((buf[o_s:o_du].reshape(N, n, NP), buf[o_du:o_de].reshape(N, m, NP),
+                      buf[o_de:].reshape(N, n, NP)) if NP else (None, None, None))
+        return ClosedLoopResult(buf[o_t:o_x], buf[o_x:o_u].reshape(N, n),
+                                buf[o_u:o_e].reshape(N, m), buf[o_e:o_i].reshape(N, n), status,
+                                float(info[0]), int(info[1]), int(info[2]), wall, S, dU, dE,
                                 tuple(int(v) for v in params) if params is not None else ())
 
     def _recover(self) -> None:

@@ -60,6 +60,19 @@ typedef void (*FeatureFn)(const double *, double *, double *, double *);
 #define MONO_STEP(k, p, v) mono[k] = (p) < 0 ? 1.0 : mono[(p) < 0 ? 0 : (p)] * xl[v];
 #define MONO_CHECK(k, p, v) ok &= P->mono_parent[k] == (p) && P->mono_var[k] == (v);
 #endif
+/* With CL_J(X) and CL_R(X) defined as X(e, i, j) for every J_d and R_d entry, M = J_d - R_d
+ * is assembled by straight-line code (the same operations); a problem with other entries is
+ * refused (BAD_PROBLEM). */
+#ifdef CL_J
+#define ENTRY_CHECK_J(e, i, j) ok &= P->J_ij[2 * (e)] == (i) && P->J_ij[2 * (e) + 1] == (j);
+#define ENTRY_CHECK_R(e, i, j) ok &= P->R_ij[2 * (e)] == (i) && P->R_ij[2 * (e) + 1] == (j);
+#define ADD_J(e, i, j)                                                                       \
+    C->M[i][j] += C->vals[e];                                                                \
+    C->M[j][i] -= C->vals[e];
+#define SUB_R(e, i, j)                                                                       \
+    C->M[i][j] -= C->vals[CL_NJ + (e)];                                                      \
+    if ((i) != (j)) C->M[j][i] -= C->vals[CL_NJ + (e)];
+#endif
 
 #define MAXN 16
 #define MAXM 8
@@ -108,6 +121,20 @@ typedef struct {
     int affine_g;
 } Problem;
 
+/* 1 when P is the problem this build was specialized to (always, for the generic build) */
+static int matches_build(const Problem *P) {
+    int ok = SHAPE_OK(P);
+#ifdef CL_MONO
+    ok &= P->nX == CL_NX && P->mono_parent && P->mono_var;
+    if (ok) { CL_MONO(MONO_CHECK) }
+#endif
+#ifdef CL_J
+    ok &= (CL_NJ == 0 || P->J_ij) && (CL_NR == 0 || P->R_ij);
+    if (ok) { CL_J(ENTRY_CHECK_J) CL_R(ENTRY_CHECK_R) }
+#endif
+    return ok;
+}
+
 enum { OK = 0, FMU_ERROR = 1, NONFINITE = 2, DOMAIN = 3, STEP_COLLAPSE = 4, BUDGET = 5,
        MAX_STEPS = 6, BAD_PROBLEM = 7, NO_MEMORY = 8 };
 
@@ -115,16 +142,10 @@ typedef struct {
     const Problem *P;
     long n_rhs;
     double *phi, *dphi, *d2phi; /* T, T n, T n n */
-    /* per right-hand side, kept for the sensitivity part and the outputs */
-    double f[MAXN], g[MAXN * MAXM], u[MAXM], eta[MAXN], d[MAXN];
-    double dH[MAXN], M[MAXN][MAXN], L[MAXN][MAXN];
-    double dfd_dx[MAXN][MAXN], dF_dx[MAXN][MAXN], dg[MAXN][MAXN * MAXM];
-    double du_dx[MAXM][MAXN], A[MAXN][MAXN];
     double *vals;     /* entry values: nJ + nR */
     double *dvals;    /* entry gradients: (nJ + nR) x n */
     double *dfd_dp;   /* n x P */
     double *du_dp;    /* m x P */
-    double GtG_inv[MAXM][MAXM];
     double *scratch;  /* n (1 + P) */
     int g_ready;      /* affine_g: g read */
     /* per simulation: the nonzero coefficients only, and the dH_d table over monomials */
@@ -141,7 +162,16 @@ typedef struct {
      * nonzero coefficient in some block, or a sensitivity parameter) and the terms with a
      * nonzero H_d coefficient (their Hessians); sel = 0: every term (cl_jacobian) */
     int *need, n_need, *hk, n_hk, sel;
+    /* per right-hand side, kept for the sensitivity part and the outputs: every entry used
+     * (the n x n, n x m blocks) is written before it is read, so these are not zeroed
+     * (CTX_CLEAR: 28 KiB of zeros per run, and the L1 cache they would evict) */
+    double f[MAXN], g[MAXN * MAXM], u[MAXM], eta[MAXN], d[MAXN];
+    double dH[MAXN], M[MAXN][MAXN], L[MAXN][MAXN];
+    double dfd_dx[MAXN][MAXN], dF_dx[MAXN][MAXN], dg[MAXN][MAXN * MAXM];
+    double du_dx[MAXM][MAXN], A[MAXN][MAXN];
+    double GtG_inv[MAXM][MAXM];
 } Ctx;
+#define CTX_CLEAR offsetof(Ctx, f) /* the fields before the per-right-hand-side arrays */
 
 /* ---------------------------------------------------------------- features */
 static void poly_features(const Problem *P, const double *x, double *phi, double *dphi,
@@ -220,11 +250,15 @@ static void assemble_M(Ctx *C) {
     const Problem *P = C->P;
     const int n = PN(P);
     zero_block(C->M, n);
+#ifdef CL_J
+    CL_J(ADD_J)
+#else
     for (int e = 0; e < PNJ(P); e++) {
         int i = P->J_ij[2 * e], j = P->J_ij[2 * e + 1];
         C->M[i][j] += C->vals[e];
         C->M[j][i] -= C->vals[e];
     }
+#endif
     if (P->R_factor) {
         zero_block(C->L, n);
         for (int e = 0; e < PNR(P); e++)
@@ -236,12 +270,16 @@ static void assemble_M(Ctx *C) {
                 C->M[i][j] -= s;
             }
     } else {
+#ifdef CL_J
+        CL_R(SUB_R)
+#else
         for (int e = 0; e < PNR(P); e++) {
             int i = P->R_ij[2 * e], j = P->R_ij[2 * e + 1];
             double v = C->vals[PNJ(P) + e];
             C->M[i][j] -= v;
             if (i != j) C->M[j][i] -= v;
         }
+#endif
     }
 }
 
@@ -991,7 +1029,7 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
                      const double *t_out, double *X, double *U, double *ETA, double *Sout,
                      double *dU, double *dEta, double *info) {
     const int n = PN(P), NP = P->P, N = n * (1 + (P->P > 0 ? P->P : 0));
-    if (!SHAPE_OK(P) || n > MAXN || P->m > MAXM || n < 1 || P->m < 1 || P->T < 1 || NP < 0)
+    if (!matches_build(P) || n > MAXN || P->m > MAXM || n < 1 || P->m < 1 || P->T < 1 || NP < 0)
         return BAD_PROBLEM;
     if (!P->feat && !P->E) return BAD_PROBLEM;
     if (!P->feat)
@@ -1008,7 +1046,7 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
     for (size_t k = 0; NP > 0 && k < (size_t)nt * n * NP; k++) Sout[k] = dEta[k] = NAN;
     for (size_t k = 0; NP > 0 && k < (size_t)nt * PM(P) * NP; k++) dU[k] = NAN;
     Ctx C;
-    memset(&C, 0, sizeof C);
+    memset(&C, 0, CTX_CLEAR);
     C.P = P;
     const int nE = PNJ(P) + PNR(P);
     double *pool = calloc((size_t)P->T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
@@ -1034,16 +1072,6 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         free(pool);
         return BAD_PROBLEM;
     }
-#ifdef CL_MONO
-    {
-        int ok = P->nX == CL_NX;
-        if (ok) { CL_MONO(MONO_CHECK) }
-        if (!ok) {
-            free(pool);
-            return BAD_PROBLEM;
-        }
-    }
-#endif
     if (prepare_tables(&C) != 0 || prepare_terms(&C) != 0) {
         free_tables(&C);
         free(pool);
@@ -1071,13 +1099,13 @@ int cl_simulate(const Problem *P, const double *x0, double t0, double t_end, int
 int cl_jacobian(const Problem *P, double t, const double *x, double *A, double *u,
                 double *f_d) {
     const int n = PN(P), m = PM(P), nE = PNJ(P) + PNR(P);
-    if (!SHAPE_OK(P) || n > MAXN || m > MAXM || n < 1 || m < 1 || P->T < 1 || !P->x_vr)
+    if (!matches_build(P) || n > MAXN || m > MAXM || n < 1 || m < 1 || P->T < 1 || !P->x_vr)
         return BAD_PROBLEM;
     if (!P->feat && !P->E) return BAD_PROBLEM;
     Problem Q = *P;
     Q.P = 0;
     Ctx C;
-    memset(&C, 0, sizeof C);
+    memset(&C, 0, CTX_CLEAR);
     C.P = &Q;
     double *pool = calloc((size_t)P->T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
                           (size_t)(n + m) + (size_t)n, sizeof(double));

@@ -54,6 +54,7 @@ class TargetSystem:
         self.n_params = self.n_terms * (1 + len(self._J_entries) + len(self._R_entries))
         self._theta = np.zeros(self.n_params)
         self._masks = np.ones(self.n_params, dtype=bool)
+        self._effective: FloatArray | None = None
         if theta is not None:
             self.theta = theta
         if masks is not None:
@@ -75,6 +76,7 @@ class TargetSystem:
         if v.shape != (self.n_params,):
             raise ValueError(f"theta must have shape ({self.n_params},), got {v.shape}")
         self._theta = v
+        self._effective = None
 
     @property
     def masks(self) -> NDArray[np.bool_]:
@@ -87,11 +89,23 @@ class TargetSystem:
         if m.shape != (self.n_params,):
             raise ValueError(f"masks must have shape ({self.n_params},), got {m.shape}")
         self._masks = m
+        self._effective = None
 
     @property
     def effective_theta(self) -> FloatArray:
-        """theta * masks."""
+        """theta * masks (a new array)."""
         return np.where(self._masks, self._theta, 0.0)
+
+    @property
+    def effective_theta_shared(self) -> FloatArray:
+        """theta * masks as one read-only array, the same object until ``theta`` or ``masks``
+        is set (a consumer that keeps a pointer to it, like the native closed loop, checks
+        the identity instead of copying and comparing)."""
+        if self._effective is None:
+            e = np.where(self._masks, self._theta, 0.0)
+            e.flags.writeable = False
+            self._effective = e
+        return self._effective
 
     @property
     def H_d_slice(self) -> slice:
