@@ -127,13 +127,22 @@ def c_peer(plant: Plant, target: TargetSystem):
     E = np.ascontiguousarray(target.library.exponents, dtype=np.int32)
     th = np.ascontiguousarray(target.effective_theta)
     ij = np.array(target.J_d_entries + target.R_d_entries, dtype=np.int32)
+    x0 = np.ascontiguousarray(X0)
+    # the constant inputs' pointers taken once, the outputs in one buffer (one pointer per
+    # run): the same lean glue as the FMU path's
+    const = (len(E), E.ctypes.data, th.ctypes.data, len(target.J_d_entries), ij.ctypes.data,
+             x0.ctypes.data, T)
 
-    def run(t: np.ndarray):
-        X, U, ETA = np.empty((len(t), 3)), np.empty((len(t), 1)), np.empty((len(t), 3))
-        fn(len(E), E.ctypes.data, th.ctypes.data, len(target.J_d_entries), ij.ctypes.data,
-           X0.ctypes.data, T, len(t), t.ctypes.data, RTOL, ATOL, X.ctypes.data,
-           U.ctypes.data, ETA.ctypes.data)
-        return X, U, ETA
+    keep = (E, th, ij, x0)  # the arrays behind the pointers stay alive with run
+
+    def run(t: np.ndarray, _keep=keep):
+        N = len(t)
+        buf = np.empty(N * 8)
+        buf[:N] = t
+        b = buf.ctypes.data
+        fn(*const, N, b, RTOL, ATOL, b + 8 * N, b + 32 * N, b + 40 * N)
+        return (buf[N:4 * N].reshape(N, 3), buf[4 * N:5 * N].reshape(N, 1),
+                buf[5 * N:].reshape(N, 3))
 
     return run
 

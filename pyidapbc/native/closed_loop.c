@@ -150,9 +150,9 @@ typedef struct {
     int g_ready;      /* affine_g: g read */
     /* per simulation: the nonzero coefficients only, and the dH_d table over monomials */
     double *mono;     /* nX */
-    int *h_idx;       /* nonzero H_d terms (or, with the table, nonzero (i, monomial) pairs) */
+    int *h_idx;       /* nonzero H_d terms (without the polynomial table W) */
     double *h_val;
-    int n_h, h_start[MAXN + 1];
+    int n_h;
     int *e_idx;       /* nonzero J_d/R_d coefficients, per entry */
     double *e_val;
     int *e_start;     /* nE + 1 */
@@ -344,9 +344,9 @@ static void target_fast(Ctx *C, const double *x, double *f_d) {
 static int prepare_tables(Ctx *C) {
     const Problem *P = C->P;
     const int n = PN(P), T = P->T, nE = PNJ(P) + PNR(P);
-    int cap_h = P->nX > 0 ? n * P->nX : T, cap_e = nE * T + 1;
-    C->h_idx = malloc(sizeof(int) * (size_t)(cap_h + 1));
-    C->h_val = malloc(sizeof(double) * (size_t)(cap_h + 1));
+    const int cap_e = nE * T + 1;
+    C->h_idx = malloc(sizeof(int) * (size_t)(T + 1));
+    C->h_val = malloc(sizeof(double) * (size_t)(T + 1));
     C->e_idx = malloc(sizeof(int) * (size_t)cap_e);
     C->e_val = malloc(sizeof(double) * (size_t)cap_e);
     C->e_start = malloc(sizeof(int) * (size_t)(nE + 1));
@@ -354,31 +354,15 @@ static int prepare_tables(Ctx *C) {
     if (!C->h_idx || !C->h_val || !C->e_idx || !C->e_val || !C->e_start || !C->mono) return -1;
     int q = 0;
     if (P->nX > 0) {
-        double *dense = calloc((size_t)n * (size_t)P->nX, sizeof(double));
-        if (!dense) return -1;
-        for (int k = 0; k < T; k++)
-            for (int i = 0; i < n; i++) {
-                int d = P->dmono[k * n + i];
-                if (d >= 0 && P->th_H[k] != 0.0) dense[i * P->nX + d] += P->th_H[k] * P->E[k * n + i];
-            }
-        for (int i = 0; i < n; i++) {
-            C->h_start[i] = q;
-            for (int x = 0; x < P->nX; x++)
-                if (dense[i * P->nX + x] != 0.0) {
-                    C->h_idx[q] = x;
-                    C->h_val[q++] = dense[i * P->nX + x];
-                }
-        }
-        C->h_start[n] = q;
         const int K = n + nE;
         C->W = calloc((size_t)P->nX * (size_t)K, sizeof(double));
         C->rows = malloc(sizeof(int) * (size_t)P->nX);
-        if (!C->W || !C->rows) {
-            free(dense);
-            return -1;
-        }
-        for (int i = 0; i < n; i++)
-            for (int x = 0; x < P->nX; x++) C->W[(size_t)x * K + i] = dense[i * P->nX + x];
+        if (!C->W || !C->rows) return -1;
+        for (int k = 0; k < T; k++) /* dH_d/dx_i: th_H[k] e_ki on the monomial of d term_k / dx_i */
+            for (int i = 0; i < n; i++) {
+                const int d = P->dmono[k * n + i];
+                if (d >= 0 && P->th_H[k] != 0.0) C->W[(size_t)d * K + i] += P->th_H[k] * P->E[k * n + i];
+            }
         for (int e = 0; e < nE; e++) {
             const double *th = e < PNJ(P) ? P->th_J + e * T : P->th_R + (e - PNJ(P)) * T;
             for (int k = 0; k < T; k++) C->W[(size_t)P->term_mono[k] * K + n + e] += th[k];
@@ -389,7 +373,6 @@ static int prepare_tables(Ctx *C) {
             for (int c = 0; c < K; c++) nz |= C->W[(size_t)x * K + c] != 0.0;
             if (nz) C->rows[C->n_rows++] = x;
         }
-        free(dense);
     } else {
         for (int k = 0; k < T; k++)
             if (P->th_H[k] != 0.0) {
@@ -1072,7 +1055,7 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         free(pool);
         return BAD_PROBLEM;
     }
-    if (prepare_tables(&C) != 0 || prepare_terms(&C) != 0) {
+    if (prepare_tables(&C) != 0 || (NP > 0 && prepare_terms(&C) != 0)) {
         free_tables(&C);
         free(pool);
         return NO_MEMORY;
