@@ -1011,6 +1011,16 @@ static inline int integrate(Ctx *C, Work *w, const Run *io, const int N, double 
 int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end, int nt,
                      const double *t_out, double *X, double *U, double *ETA, double *Sout,
                      double *dU, double *dEta, double *info) {
+    /* first, whatever follows: every output NaN until written (a run that fails or is
+     * refused leaves the rest NaN), info zero; the sizes are the caller's (P's fields) */
+    for (int k = 0; k < 5; k++) info[k] = 0.0;
+    if (nt < 1 || P->n < 1 || P->n > MAXN || P->m < 1 || P->m > MAXM) return BAD_PROBLEM;
+    for (size_t k = 0; k < (size_t)nt * (size_t)P->n; k++) X[k] = ETA[k] = NAN;
+    for (size_t k = 0; k < (size_t)nt * (size_t)P->m; k++) U[k] = NAN;
+    if (P->P > 0 && Sout && dU && dEta) {
+        for (size_t k = 0; k < (size_t)nt * (size_t)P->n * (size_t)P->P; k++) Sout[k] = dEta[k] = NAN;
+        for (size_t k = 0; k < (size_t)nt * (size_t)P->m * (size_t)P->P; k++) dU[k] = NAN;
+    }
     const int n = PN(P), NP = P->P, N = n * (1 + (P->P > 0 ? P->P : 0));
     if (!matches_build(P) || n > MAXN || P->m > MAXM || n < 1 || P->m < 1 || P->T < 1 || NP < 0)
         return BAD_PROBLEM;
@@ -1023,11 +1033,6 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         int q = P->par[p];
         if (q >= (1 + P->nJ + P->nR) * P->T || q < -n) return BAD_PROBLEM;
     }
-    /* every output NaN until written (a failed run leaves the rest NaN) */
-    for (size_t k = 0; k < (size_t)nt * n; k++) X[k] = ETA[k] = NAN;
-    for (size_t k = 0; k < (size_t)nt * PM(P); k++) U[k] = NAN;
-    for (size_t k = 0; NP > 0 && k < (size_t)nt * n * NP; k++) Sout[k] = dEta[k] = NAN;
-    for (size_t k = 0; NP > 0 && k < (size_t)nt * PM(P) * NP; k++) dU[k] = NAN;
     Ctx C;
     memset(&C, 0, CTX_CLEAR);
     C.P = P;

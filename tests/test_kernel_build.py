@@ -1,0 +1,146 @@
+"""The closed-loop kernel's specialized build (compile-time shape, monomial recipe and J_d/R_d
+entries) against the generic build on the same problem: the same bits, for the state, the
+outputs, the sensitivities and the Jacobian; a problem it was not built for is refused; the
+macro prelude of a build takes C identifiers and integers only."""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pyidapbc import native
+from pyidapbc.closed_loop import ClosedLoop, SimulationOptions
+from pyidapbc.closed_loop.kernel import _kernel
+from pyidapbc.dictionary import PolynomialLibrary
+from pyidapbc.plant import Plant
+from pyidapbc.target import TargetStructure, TargetSystem
+
+ROOT = Path(__file__).resolve().parents[1]
+OPTIONS = SimulationOptions(rtol=1e-8, atol=1e-10)
+
+
+def _design(plant: Plant, structure: TargetStructure, density: float, seed: int) -> TargetSystem:
+    """Every coefficient random (small), a fraction ``density`` of them active, and a quadratic
+    H_d bowl so that the run stays bounded."""
+    lib = PolynomialLibrary(plant.state_names, degree=4)
+    target = TargetSystem(structure, lib)
+    rng = np.random.default_rng(seed)
+    theta = 0.05 * rng.normal(size=target.n_params)
+    names = target.param_names
+    for s in plant.state_names:
+        theta[names.index(f"H_d[{s}^2]")] = 1.0
+    target.theta = theta
+    masks = rng.random(target.n_params) < density
+    masks[[names.index(f"H_d[{s}^2]") for s in plant.state_names]] = True
+    target.masks = masks
+    return target
+
+
+def _runs(loop: ClosedLoop, x0: np.ndarray) -> dict[str, np.ndarray]:
+    """State run, sensitivity run (coefficients and x0) and Jacobian: every kernel entry."""
+    out = {}
+    r = loop.simulate(x0, 1.0, n_output=51)
+    out.update(x=r.x, u=r.u, eta=r.eta, counts=np.array([r.n_rhs, r.n_steps]))
+    active = np.flatnonzero(loop.target.masks)[:6]
+    r = loop.simulate(x0, 1.0, n_output=51,
+                      sensitivities=[*map(int, active), -1, -loop.plant.n])
+    out.update(sx=r.x, S=r.S, dU=r.dU, dEta=r.dEta)
+    A, u = loop.jacobian(x0)
+    out.update(A=A, ju=u)
+    return out
+
+
+@pytest.mark.parametrize("name", ["Microactuator", "MassSpringDamper", "InertiaWheelPendulum"])
+@pytest.mark.parametrize("structure, density", [
+    ("default", 1.0), ("default", 0.3), ("full_psd", 0.5), ("diagonal", 0.6)])
+@pytest.mark.parametrize("varying_g", [False, True])
+def test_specialized_build_gives_the_generic_builds_bits(name, structure, density, varying_g):
+    with Plant(ROOT / "fmus" / f"{name}.fmu", ROOT / "models" / f"{name}.mo") as plant:
+        kind = {"default": TargetStructure(plant.n),
+                "full_psd": TargetStructure(plant.n, "full", psd=True),
+                "diagonal": TargetStructure(plant.n, "diagonal")}[structure]
+        loop = ClosedLoop(plant, _design(plant, kind, density, seed=plant.n), OPTIONS)
+        assert loop._lib is not _kernel(), "the loop runs the specialized build"
+        if varying_g:  # the general path: g read at every rhs, dg/dx by differences
+            loop._problem.affine_g = loop._problem.g_const = 0
+        x0 = np.full(plant.n, 0.1)
+        special = _runs(loop, x0)
+        loop._lib = _kernel()  # the generic build, the same problem
+        generic = _runs(loop, x0)
+    assert special["counts"][0] > 50
+    for key, value in generic.items():
+        np.testing.assert_array_equal(special[key], value, err_msg=key)
+
+
+def test_specialized_build_refuses_another_problem(plant):
+    """A build for one shape, recipe and entries returns BAD_PROBLEM (status "bad_problem")
+    for a problem with another of them; the run's outputs stay NaN."""
+    target = _design(plant, TargetStructure(3), 1.0, seed=1)
+    loop = ClosedLoop(plant, target, OPTIONS)
+    p = loop._problem
+    x0 = np.array([0.2, 0.0, 0.6])
+    assert loop.simulate(x0, 0.1).ok
+    for field, value in (("nJ", p.nJ - 1), ("nX", p.nX - 1)):
+        old = getattr(p, field)
+        setattr(p, field, value)
+        try:
+            res = loop.simulate(x0, 0.1)
+        finally:
+            setattr(p, field, old)
+        assert res.status == "bad_problem", field
+        assert np.isnan(res.x).all() and np.isnan(res.u).all() and np.isnan(res.eta).all()
+        assert res.t_end == 0.0 and res.n_rhs == 0 and res.n_steps == 0
+    parent = np.ctypeslib.as_array(ctypes.cast(p.mono_parent, ctypes.POINTER(ctypes.c_int32)),
+                                   shape=(p.nX,))
+    J = np.ctypeslib.as_array(ctypes.cast(p.J_ij, ctypes.POINTER(ctypes.c_int32)),
+                              shape=(p.nJ, 2))
+    for table, k in ((parent, -1), (J, (0, 1))):
+        saved = table[k].copy()
+        table[k] = 2 if table is J else table[k] + 1  # another recipe / another entry
+        try:
+            assert loop.simulate(x0, 0.1).status == "bad_problem"
+            with pytest.raises(Exception, match="bad_problem"):
+                loop.jacobian(x0)
+        finally:
+            table[k] = saved
+    assert loop.simulate(x0, 0.1).ok
+
+
+def test_shared_coefficients_follow_every_set(plant):
+    """effective_theta_shared is one read-only array until theta or masks is set; the loop
+    reloads its pointers then, and runs like a new loop on the new coefficients."""
+    target = _design(plant, TargetStructure(3), 1.0, seed=2)
+    shared = target.effective_theta_shared
+    assert shared is target.effective_theta_shared and not shared.flags.writeable
+    np.testing.assert_array_equal(shared, target.effective_theta)
+    loop = ClosedLoop(plant, target, OPTIONS)
+    x0 = np.array([0.2, 0.0, 0.6])
+    first = loop.simulate(x0, 0.5).x
+    for change in ("masks", "theta"):
+        if change == "masks":
+            masks = target.masks
+            masks[np.flatnonzero(masks)[5::3]] = False
+            target.masks = masks
+        else:
+            target.theta = target.theta * 1.01
+        assert target.effective_theta_shared is not shared
+        shared = target.effective_theta_shared
+        again = loop.simulate(x0, 0.5).x
+        fresh = ClosedLoop(plant, target, OPTIONS).simulate(x0, 0.5).x
+        np.testing.assert_array_equal(again, fresh)
+        assert not np.array_equal(again, first)
+        first = again
+
+
+@pytest.mark.parametrize("defines, lists", [
+    ((("CL_N; system", 3),), ()),
+    ((("CL_N", "3); system(\"x\""),), ()),
+    ((), (("CL_MONO(X) X", ((0, -1, 0),)),)),
+    ((), (("CL_MONO", ((0, "-1) system(0"),)),)),
+])
+def test_build_prelude_takes_identifiers_and_integers_only(defines, lists):
+    with pytest.raises(ValueError):
+        native.load("closed_loop", defines, lists)
