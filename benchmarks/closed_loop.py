@@ -11,11 +11,14 @@ engines produce); the orbit's task cost from it (numpy, the same for every path)
 separately.
 
   fmu     pyidapbc.closed_loop.ClosedLoop, native engine: the plant FMU's fmi2 functions
-          called from the C kernel at every right-hand side (the search's path)
+          called from the C kernel at every right-hand side (the search's path; the kernel
+          build specialized to the problem's shape, monomials and entries)
   c       peer written here: a C-compiled generic-dictionary DOPRI5 (same tableau, dense
           output and error control, no scipy), features and their gradients from the
           exponent table at every right-hand side, the plant's f and g in closed form (sympy
-          C printer, no FMU), coefficients as data
+          C printer, no FMU), coefficients as data, the state count a compile-time constant;
+          compiled with the same flags as the kernel (pyidapbc.native.CFLAGS, -O3), its
+          Python glue as lean as the FMU path's (constant pointers taken once, one buffer)
   casadi  peer: CasADi 3.8 (bench extra), the closed loop as an SX expression with the
           coefficients as a parameter, CVODES (rtol/atol as above), u and eta by a mapped
           CasADi function on the grid
@@ -46,7 +49,7 @@ from scipy.integrate import solve_ivp
 from pyidapbc.closed_loop import ClosedLoop, SimulationOptions
 from pyidapbc.costs import J_eff, J_eigen, J_mc, J_mid, J_period
 from pyidapbc.dictionary import PolynomialLibrary
-from pyidapbc.native import load_source
+from pyidapbc.native import CFLAGS, load_source
 from pyidapbc.plant import Plant
 from pyidapbc.target import TargetStructure, TargetSystem
 
@@ -201,6 +204,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15, help="interleaved rounds")
     args = ap.parse_args()
+    print(f"C flags of the kernel and the C peer: {' '.join(CFLAGS)}")
     plant = Plant(ROOT / "fmus/Microactuator.fmu", ROOT / "models/Microactuator.mo")
     target = design(plant)
     t = np.linspace(0, T, N_OUT)
