@@ -187,6 +187,12 @@ static void update(Instance *c) {
     c->dx_fresh = 1;
 }
 
+/* the states or derivatives in or out: a loop, not a call of the C library's memcpy (nx is
+ * small, and this is on the path of every right-hand side an integrator evaluates) */
+static void copy_reals(double *dst, const double *src, size_t n) {
+    for (size_t i = 0; i < n; i++) dst[i] = src[i];
+}
+
 static size_t count_nonfinite(const double *v, size_t n) {
     size_t bad = 0;
     for (size_t i = 0; i < n; i++) bad += !isfinite(v[i]);
@@ -807,7 +813,7 @@ fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_
                      (unsigned long)nx, MODEL_INFO.nx);
     if (nx == 0) return fmi2OK;
     if (!x) return error(c, "fmi2SetContinuousStates: x is NULL");
-    memcpy(c->r + OFF_X, x, sizeof(double) * nx);
+    copy_reals(c->r + OFF_X, x, nx);
     touch(c);
     if (count_nonfinite(x, nx))
         return warning(c, "fmi2SetContinuousStates: non-finite state value");
@@ -833,7 +839,7 @@ fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t
         model_rhs(c->t, r + OFF_X, r + OFF_U, r + OFF_P, r + OFF_DX);
         c->dx_fresh = 1;
     }
-    memcpy(derivatives, c->r + OFF_DX, sizeof(double) * nx);
+    copy_reals(derivatives, c->r + OFF_DX, nx);
     if (count_nonfinite(derivatives, nx))
         return warning(c, "fmi2GetDerivatives: non-finite derivative at t = %g", c->t);
     return fmi2OK;
@@ -853,7 +859,7 @@ fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx) 
     if (check_nx(c, x, nx, "fmi2GetContinuousStates") != fmi2OK) return fmi2Error;
     if (nx == 0) return fmi2OK;
     sync_initial(c);
-    memcpy(x, c->r + OFF_X, sizeof(double) * nx);
+    copy_reals(x, c->r + OFF_X, nx);
     return fmi2OK;
 }
 
