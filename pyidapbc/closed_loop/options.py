@@ -19,8 +19,9 @@ class SimulationOptions:
     ``[simulation]`` table has the same names, meanings and defaults (taken from here).
 
     ``max_steps`` is the deterministic budget (integrator steps, accepted and rejected);
-    ``time_budget`` a wall-clock safety limit far above it (a run it stops depends on the
-    machine).  ``inf`` means unlimited for ``max_step`` and ``time_budget``.
+    ``time_budget`` a wall-clock safety limit far above it, read every 16 step attempts (a
+    run it stops depends on the machine).  ``inf`` means unlimited for ``max_step`` and
+    ``time_budget``.
     """
 
     rtol: float = 1e-8

@@ -899,7 +899,7 @@ typedef struct {
 /* The step loop: Dormand-Prince 5(4) over [t0, t_end] with outputs on the grid; N: the
  * length of y = (x, S).  info: [t reached, rhs calls, accepted steps, rejected steps,
  * outputs written]. */
-static inline int integrate(Ctx *C, Work *w, const Run *io, const int N, double *info) {
+static int integrate(Ctx *C, Work *w, const Run *io, const int N, double *info) {
     const Problem *P = C->P;
     const int n = PN(P), NP = P->P, nt = io->nt;
     const double *x0 = io->x0, *t_out = io->t_out, t0 = io->t0, t_end = io->t_end;
@@ -928,6 +928,7 @@ static inline int integrate(Ctx *C, Work *w, const Run *io, const int N, double 
     const int Nerr = P->sens_error ? N : n;
     while (status == OK && t < t_end) {
         if (steps + rejects >= P->max_steps) { status = MAX_STEPS; break; }
+        /* the wall-clock budget, read every 16th step attempt (a clock read is not free) */
         if (P->budget > 0 && ((steps + rejects) & 15) == 0 && now() - start > P->budget) {
             status = BUDGET;
             break;
@@ -1066,8 +1067,7 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
         return NO_MEMORY;
     }
     const Run io = {x0, t_out, t0, t_end, nt, X, U, ETA, Sout, dU, dEta};
-    /* the state-only run with N = n a compile-time constant in a specialized build */
-    const int status = NP == 0 ? integrate(&C, &w, &io, PN(P), info) : integrate(&C, &w, &io, N, info);
+    const int status = integrate(&C, &w, &io, N, info);
     free_tables(&C);
     free(pool);
     return status;
