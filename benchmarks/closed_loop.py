@@ -19,17 +19,24 @@ separately.
           C printer, no FMU), coefficients as data, the state count a compile-time constant;
           compiled with the same flags as the kernel (pyidapbc.native.CFLAGS, -O3), its
           Python glue as lean as the FMU path's (constant pointers taken once, one buffer)
+  ceiling not a peer: pyidapbc's own algorithm (the monomials by recursion, dH_d/dx and the
+          J_d/R_d entries as one pass over a per-run coefficient table, sizes at compile time)
+          with the plant in closed form, in the same C file: what the FMU path would cost
+          without the FMU, so fmu_vs_ceiling is the price of calling the FMU
   casadi  peer: CasADi 3.8 (bench extra), the closed loop as an SX expression with the
           coefficients as a parameter, CVODES (rtol/atol as above), u and eta by a mapped
           CasADi function on the grid
   naive   scipy solve_ivp (RK45) with a numpy right-hand side built from the symbolic plant
           and the target system
 
-All must end in the same final state to 1e-6.  Timing: CPU time (process_time) of
-interleaved repetitions (fmu, c, casadi, naive, fmu, ...), median and min per path; memory in
-a separate pass (tracemalloc peak of one run each, never in the timed loop).  The last lines
-are ``fmu_vs_naive=<ratio>`` and ``fmu_vs_best_peer=<ratio>`` (median times; > 1: the FMU
-path is faster).
+What the ratios measure: fmu_vs_best_peer compares the FMU path with the strongest generic
+implementation (features from the exponent table, or CasADi's expression graph): most of the
+lead is pyidapbc's dictionary algorithm, not the FMU against a closed form (fmu_vs_ceiling
+says that part).  All must end in the same final state to 1e-6.  Timing: CPU time
+(process_time) of interleaved repetitions (fmu, c, ceiling, casadi, naive, fmu, ...), median
+and min per path; memory in a separate pass (tracemalloc peak of one run each, never in the
+timed loop).  The last lines are ``fmu_vs_ceiling``, ``fmu_vs_naive=<ratio>`` and
+``fmu_vs_best_peer=<ratio>`` (median times; > 1: the FMU path is faster).
 """
 
 from __future__ import annotations
@@ -46,7 +53,7 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from pyidapbc.closed_loop import ClosedLoop, SimulationOptions
+from pyidapbc.closed_loop import ClosedLoop, SimulationOptions, monomial_recipe
 from pyidapbc.costs import J_eff, J_eigen, J_mc, J_mid, J_period
 from pyidapbc.dictionary import PolynomialLibrary
 from pyidapbc.native import CFLAGS, load_source
@@ -112,7 +119,9 @@ def run_naive(parts, t: np.ndarray):
 PEER_C = (Path(__file__).parent / "peer_dopri5.c").read_text(encoding="utf-8")
 
 
-def c_peer(plant: Plant, target: TargetSystem):
+def c_peer(plant: Plant, target: TargetSystem, table: bool = False):
+    """The C peer (generic dictionary), or with ``table`` the ceiling: pyidapbc's algorithm
+    (per-run table over the monomials) with the plant in closed form."""
     f_s, g_s = plant.symbolic_f_g()
     xs = [sp.Symbol(f"x_{i}_") for i in range(3)]
     sub = dict(zip(plant.symbolic.x, xs, strict=True))
@@ -120,14 +129,18 @@ def c_peer(plant: Plant, target: TargetSystem):
     body += [f"    f[{i}] = {sp.ccode(sp.sympify(e).xreplace(sub))};" for i, e in enumerate(f_s)]
     body += [f"    g[{i}] = {sp.ccode(sp.sympify(e).xreplace(sub))};" for i, e in enumerate(g_s)]
     body += ["    (void)x_0_; (void)x_1_; (void)x_2_;"]
-    lib = load_source("bench_peer", PEER_C.replace("%PLANT%", "\n".join(body)))
+    E = np.ascontiguousarray(target.library.exponents, dtype=np.int32)
+    recipe = [np.ascontiguousarray(a, dtype=np.int32) for a in monomial_recipe(E)]
+    nE = len(target.J_d_entries) + len(target.R_d_entries)
+    head = f"#define TABLE\n#define NX {len(recipe[0])}\n#define K {3 + nE}\n" if table else ""
+    lib = load_source("bench_ceiling" if table else "bench_peer",
+                      head + PEER_C.replace("%PLANT%", "\n".join(body)))
     fn = lib.peer
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
                    ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_int,
                    ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_void_p,
-                   ctypes.c_void_p, ctypes.c_void_p]
-    E = np.ascontiguousarray(target.library.exponents, dtype=np.int32)
+                   ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, *[ctypes.c_void_p] * 4]
     th = np.ascontiguousarray(target.effective_theta)
     ij = np.array(target.J_d_entries + target.R_d_entries, dtype=np.int32)
     x0 = np.ascontiguousarray(X0)
@@ -135,15 +148,16 @@ def c_peer(plant: Plant, target: TargetSystem):
     # run): the same lean glue as the FMU path's
     const = (len(E), E.ctypes.data, th.ctypes.data, len(target.J_d_entries), ij.ctypes.data,
              x0.ctypes.data, T)
-
-    keep = (E, th, ij, x0)  # the arrays behind the pointers stay alive with run
+    rec = (len(recipe[0]), *(a.ctypes.data for a in recipe))
+    keep = (E, th, ij, x0, recipe)  # the arrays behind the pointers stay alive with run
 
     def run(t: np.ndarray, _keep=keep):
         N = len(t)
         buf = np.empty(N * 8)
         buf[:N] = t
         b = buf.ctypes.data
-        fn(*const, N, b, RTOL, ATOL, b + 8 * N, b + 32 * N, b + 40 * N)
+        if fn(*const, N, b, RTOL, ATOL, b + 8 * N, b + 32 * N, b + 40 * N, *rec) != N:
+            raise RuntimeError("the C peer refused its problem")
         return (buf[N:4 * N].reshape(N, 3), buf[4 * N:5 * N].reshape(N, 1),
                 buf[5 * N:].reshape(N, 3))
 
@@ -215,7 +229,7 @@ def main() -> None:
         res = loop.simulate(X0, T, t_eval=tt)
         return res.x, res.u, res.eta
 
-    paths = {"fmu": run_fmu, "c": c_peer(plant, target)}
+    paths = {"fmu": run_fmu, "c": c_peer(plant, target), "ceiling": c_peer(plant, target, True)}
     try:
         paths["casadi"] = casadi_peer(plant, target, t)
     except ImportError:
@@ -232,7 +246,7 @@ def main() -> None:
         assert diff <= 1e-6, f"{name} disagrees with the FMU closed loop"
     paths["cost"] = lambda tt: orbit_cost(tt, *ref)  # timed alongside, for reference
     # timing: interleaved rounds, CPU time per evaluation
-    inner = {"fmu": 20, "c": 20, "casadi": 5, "naive": 1, "cost": 20}
+    inner = {"fmu": 20, "c": 20, "ceiling": 20, "casadi": 5, "naive": 1, "cost": 20}
     times: dict[str, list[float]] = {k: [] for k in paths}
     for _ in range(args.repeat):
         for name, fn in paths.items():
@@ -260,6 +274,8 @@ def main() -> None:
     peers = [k for k in ("c", "casadi") if k in med]
     best = min(peers, key=lambda k: med[k])
     print(f"best peer: {best}")
+    print(f"fmu_vs_ceiling={med['ceiling'] / med['fmu']:.2f} (the FMU's cost: the same "
+          "algorithm with the plant in closed form; < 1: the FMU path is slower)")
     print(f"fmu_vs_naive={med['naive'] / med['fmu']:.1f}")
     print(f"fmu_vs_best_peer={med[best] / med['fmu']:.2f}")
 

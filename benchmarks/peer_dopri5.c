@@ -1,7 +1,11 @@
-/* The C peer of benchmarks/closed_loop.py: a generic-dictionary closed loop (features and
- * their gradients from the exponent table at every right-hand side), the plant's f and g in
- * closed form (the plant body is filled in by sympy's C printer), Dormand-Prince 5(4) with the
- * same error control and dense output as pyidapbc's kernel. */
+/* The C peers of benchmarks/closed_loop.py: a closed loop with the plant's f and g in closed
+ * form (the plant body is filled in by sympy's C printer) and Dormand-Prince 5(4) with the same
+ * error control and dense output as pyidapbc's kernel.  The target system f_d either
+ *  - generic dictionary (the peer): the features and their gradients from the exponent table
+ *    at every right-hand side, or
+ *  - with TABLE defined (the ceiling): pyidapbc's own algorithm, the monomials by recursion
+ *    and (dH_d/dx, J_d/R_d entries) = W' mono with the table W built from the coefficients at
+ *    the start of each run, i.e. the FMU path without the FMU. */
 #include <math.h>
 #include <string.h>
 #define N 3
@@ -9,7 +13,55 @@
 static void plant(const double *x, double *f, double *g) {
 %PLANT%
 }
-typedef struct { int T; const int *E; const double *th; int nJ; const int *ij; } D;
+typedef struct {
+    int T; const int *E; const double *th; int nJ; const int *ij;
+    int nX; const int *par, *var, *term, *dmono; /* the monomial recipe (TABLE) */
+} D;
+#ifdef TABLE /* with NX (monomials) and K (N + entries) given as compile-time sizes */
+static double W[NX * K]; /* (dH_d/dx, entries) per monomial, for this run's coefficients */
+static void build_table(const D *d) {
+    const int nE = 1 + d->nJ + N; /* blocks after H_d: nJ + N R_d entries */
+    memset(W, 0, sizeof W);
+    for (int k = 0; k < d->T; k++) {
+        for (int i = 0; i < N; i++) {
+            int m = d->dmono[k * N + i];
+            if (m >= 0) W[m * K + i] += d->th[k] * d->E[k * N + i];
+        }
+        for (int b = 1; b < nE; b++) W[d->term[k] * K + N + b - 1] += d->th[b * d->T + k];
+    }
+}
+static void target_fd(const D *d, const double *x, double *dH, double *vals) {
+    double mono[NX], acc[K];
+    for (int k = 0; k < NX; k++) mono[k] = d->par[k] < 0 ? 1.0 : mono[d->par[k]] * x[d->var[k]];
+    for (int c = 0; c < K; c++) acc[c] = 0;
+    for (int k = 0; k < NX; k++) {
+        const double *w = W + k * K;
+        for (int c = 0; c < K; c++) acc[c] += w[c] * mono[k];
+    }
+    for (int i = 0; i < N; i++) dH[i] = acc[i];
+    for (int b = 0; b < d->nJ + N; b++) vals[b] = acc[N + b];
+}
+/* f_d = (J_d - R_d) grad H_d, u = g^+ (f_d - f), x' = f + g u, eta = f_d - f - g u */
+static void rhs(const D *d, const double *x, double *dx, double *u_out, double *eta_out) {
+    double dH[N], vals[2 * N * N], M[N][N], f[N], g[N], fd[N];
+    target_fd(d, x, dH, vals);
+    memset(M, 0, sizeof M);
+    for (int b = 0; b < d->nJ + N; b++) {
+        double v = vals[b];
+        int i = d->ij[2 * b], j = d->ij[2 * b + 1];
+        if (b < d->nJ) { M[i][j] += v; M[j][i] -= v; } else { M[i][j] -= v; if (i != j) M[j][i] -= v; }
+    }
+    for (int i = 0; i < N; i++) { fd[i] = 0; for (int j = 0; j < N; j++) fd[i] += M[i][j] * dH[j]; }
+    plant(x, f, g);
+    double gg = 0, gd = 0;
+    for (int i = 0; i < N; i++) { gg += g[i] * g[i]; gd += g[i] * (fd[i] - f[i]); }
+    double u = gd / gg;
+    for (int i = 0; i < N; i++) dx[i] = f[i] + g[i] * u;
+    if (u_out) *u_out = u;
+    if (eta_out) for (int i = 0; i < N; i++) eta_out[i] = fd[i] - f[i] - g[i] * u;
+}
+#else
+/* the peer's right-hand side, as it was measured since issue 14 */
 /* generic dictionary: phi and dphi from the exponent table, f_d = (J_d - R_d) grad H_d */
 static void rhs(const D *d, const double *x, double *dx, double *u_out, double *eta_out) {
     double pw[N][9], phi[MAXT], dphi[MAXT][N], dH[N] = {0}, M[N][N], f[N], g[N], fd[N];
@@ -40,6 +92,7 @@ static void rhs(const D *d, const double *x, double *dx, double *u_out, double *
     if (u_out) *u_out = u;
     if (eta_out) for (int i = 0; i < N; i++) eta_out[i] = fd[i] - f[i] - g[i] * u;
 }
+#endif
 static const double c2 = 1.0/5, c3 = 3.0/10, c4 = 4.0/5, c5 = 8.0/9;
 static const double a21 = 1.0/5, a31 = 3.0/40, a32 = 9.0/40, a41 = 44.0/45, a42 = -56.0/15,
   a43 = 32.0/9, a51 = 19372.0/6561, a52 = -25360.0/2187, a53 = 64448.0/6561, a54 = -212.0/729,
@@ -52,8 +105,13 @@ static const double d1 = -12715105075.0/11282082432.0, d3 = 87487479700.0/327004
   d6 = -1453857185.0/822651844.0, d7 = 69997945.0/29380423.0;
 int peer(int T, const int *E, const double *th, int nJ, const int *ij, const double *x0,
          double t_end, int nt, const double *t_out, double rtol, double atol, double *X,
-         double *U, double *ETA) {
-    D d = {T, E, th, nJ, ij};
+         double *U, double *ETA, int nX, const int *par, const int *var, const int *term,
+         const int *dmono) {
+    D d = {T, E, th, nJ, ij, nX, par, var, term, dmono};
+#ifdef TABLE
+    if (nX != NX || N + nJ + N != K) return -1;
+    build_table(&d);
+#endif
     double x[N], k1[N], k2[N], k3[N], k4[N], k5[N], k6[N], k7[N], y[N], xn[N], r[5][N], dum[N];
     double t = 0, h = 1e-3 * t_end;
     int io = 0;

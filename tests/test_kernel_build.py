@@ -144,3 +144,118 @@ def test_shared_coefficients_follow_every_set(plant):
 def test_build_prelude_takes_identifiers_and_integers_only(defines, lists):
     with pytest.raises(ValueError):
         native.load("closed_loop", defines, lists)
+
+
+@pytest.fixture(scope="module")
+def loop(plant):
+    return ClosedLoop(plant, _design(plant, TargetStructure(3), 1.0, seed=4), OPTIONS)
+
+
+@pytest.mark.parametrize("engine", ["native", "python"])
+@pytest.mark.parametrize("kwargs, message", [
+    ({"x0": [0.2, 0.0]}, "x0 has shape"),
+    ({"x0": 0.2}, "x0 has shape"),
+    ({"x0": [[0.2, 0.0, 0.6]]}, "x0 has shape"),
+    ({"t_eval": [0.0, 0.5, 0.1, 1.0]}, r"non-decreasing: t_eval\[2\] = 0.1 < t_eval\[1\]"),
+    ({"t_eval": [1.0, 0.5, 0.0]}, "non-decreasing"),
+    ({"t_eval": []}, "non-empty 1-D"),
+    ({"t_eval": [[0.0, 1.0]]}, "non-empty 1-D"),
+    ({"t_eval": [0.0, np.inf]}, "not finite"),
+    ({"t_eval": [0.0, np.nan, 1.0]}, "not finite"),
+    ({"T": -1.0}, "horizon"),
+    ({"T": np.inf}, "horizon"),
+    ({"n_output": 0}, "n_output"),
+])
+def test_bad_simulate_input_is_a_clear_error(plant, engine, kwargs, message):
+    """Before: a descending grid extrapolated the dense output (status "ok", wrong numbers),
+    T = -1 returned x0 everywhere, T = inf said "fmu_error", an empty grid was an IndexError,
+    a scalar x0 filled every state, a short x0 was a numpy broadcast message."""
+    loop = ClosedLoop(plant, _design(plant, TargetStructure(3), 1.0, seed=4), OPTIONS,
+                      integrator=engine)
+    args = {"x0": [0.2, 0.0, 0.6], "T": 1.0, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        loop.simulate(np.asarray(args.pop("x0")), args.pop("T"), **args)
+
+
+def test_bad_sensitivities_and_jacobian_points_are_clear_errors(loop):
+    x0 = np.array([0.2, 0.0, 0.6])
+    with pytest.raises(ValueError, match="must be integers"):
+        loop.simulate(x0, 0.1, sensitivities=[0.5])
+    with pytest.raises(ValueError, match="x has shape"):
+        loop.jacobian(x0[:2])  # before: read the two numbers after the end of the array
+    with pytest.raises(ValueError, match="x has shape"):
+        loop.jacobian(np.append(x0, 1.0))
+    assert loop.simulate(x0, 0.1, sensitivities=np.array([0, -1])).ok
+
+
+@pytest.mark.parametrize("kwargs", [{"rtol": -1.0}, {"rtol": 0.0}, {"atol": -1e-9},
+                                    {"atol": np.inf}, {"max_steps": 1.5},
+                                    {"max_steps": np.inf}, {"max_steps": True}])
+def test_bad_simulation_options_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        SimulationOptions(**kwargs)
+
+
+def test_kernel_refuses_a_bad_grid_it_is_given_directly(loop):
+    """The kernel checks the grid itself (cheap, on the search's hot path): a descending or
+    non-finite grid is BAD_PROBLEM with NaN outputs, whatever its caller checked."""
+    lib, p = loop._lib, loop._problem
+    loop._load_theta()
+    x0 = np.array([0.2, 0.0, 0.6])
+    for grid in ([0.0, 0.5, 0.1, 1.0], [0.0, np.nan, 1.0]):
+        t = np.array(grid)
+        N = len(t)
+        X, U, E, info = (np.zeros((N, 3)), np.zeros((N, 1)), np.zeros((N, 3)),
+                         np.full(5, 7.0))
+        code = lib.cl_simulate_sens(ctypes.byref(p), x0.ctypes.data, 0.0, 1.0, N,
+                                    t.ctypes.data, X.ctypes.data, U.ctypes.data, E.ctypes.data,
+                                    None, None, None, info.ctypes.data)
+        assert code == 7  # BAD_PROBLEM
+        assert np.isnan(X).all() and np.isnan(U).all() and np.isnan(E).all()
+        assert (info == 0).all()
+
+
+def test_shared_coefficients_cannot_be_made_writeable(loop):
+    shared = loop.target.effective_theta_shared
+    with pytest.raises(ValueError):
+        shared.flags.writeable = True
+
+
+def test_plant_beyond_the_kernel_limits_runs_in_python(tmp_path):
+    """18 states (the kernel takes 16): "auto" picks the python engine, "native" is a clear
+    error.  Before: "native" was chosen, the kernel refused the problem, and the run returned
+    "bad_problem" with the bytes of a freed buffer as its state."""
+    from pyidapbc.fmu.build import build
+
+    n = 9
+    lines = ["model MassChain9", "  parameter Real k = 1.0;", "  parameter Real c = 0.5;",
+             "  input Real u;"]
+    lines += [f"  Real x{i}(start = 0.1);" for i in range(n)]
+    lines += [f"  Real p{i}(start = 0.0);" for i in range(n)]
+    lines += ["equation"]
+    for i in range(n):
+        left = f"x{i - 1}" if i else "0"
+        right = f" - k * (x{i} - x{i + 1})" if i < n - 1 else ""
+        lines.append(f"  der(x{i}) = p{i};")
+        lines.append(f"  der(p{i}) = -k * (x{i} - {left}){right} - c * p{i}"
+                     + (" + u;" if i == n - 1 else ";"))
+    lines.append("end MassChain9;")
+    mo = tmp_path / "MassChain9.mo"
+    mo.write_text("\n".join(lines) + "\n")
+    fmu = build(mo, tmp_path).fmu
+    with Plant(fmu, mo) as plant:
+        assert plant.n == 2 * n
+        target = TargetSystem(TargetStructure(plant.n, "diagonal"),
+                              PolynomialLibrary(plant.state_names, degree=2))
+        theta = np.zeros(target.n_params)
+        names = target.param_names
+        for i, s in enumerate(plant.state_names):
+            theta[names.index(f"H_d[{s}^2]")] = 0.5
+            theta[names.index(f"R_d[{i},{i}][1]")] = 1.0
+        target.theta = theta
+        with pytest.raises(ValueError, match="at most 16 states"):
+            ClosedLoop(plant, target, OPTIONS, integrator="native")
+        loop = ClosedLoop(plant, target, OPTIONS)
+        assert loop.integrator == "python"
+        res = loop.simulate(np.full(plant.n, 0.1), 0.5, n_output=11)
+        assert res.ok and np.isfinite(res.x).all()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 
 import numpy as np
@@ -14,6 +15,19 @@ from ..plant import Plant
 from ..target import TargetSystem
 from .kernel import MAX_DEGREE, MAX_INPUTS, MAX_STATES, _kernel, _Problem, _ptr, monomial_recipe
 from .options import STATUS, ClosedLoopResult, FloatArray, SimulationOptions
+
+
+def _check_grid(t: np.ndarray) -> None:
+    """ValueError unless ``t`` is a non-empty 1-D, finite, non-decreasing output grid."""
+    if t.ndim != 1 or not t.size:
+        raise ValueError(f"t_eval must be a non-empty 1-D array of times, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError("t_eval holds a time that is not finite")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        k = int(back[0])
+        raise ValueError(f"t_eval must be non-decreasing: t_eval[{k + 1}] = {t[k + 1]:g} < "
+                         f"t_eval[{k}] = {t[k]:g}")
 
 
 class ClosedLoop:
@@ -33,10 +47,15 @@ class ClosedLoop:
         unknown = set(self.options.domain) - set(plant.state_names)
         if unknown:
             raise ValueError(f"domain names unknown states {sorted(unknown)}")
-        if integrator == "auto":
-            integrator = "native"
-        if integrator not in ("native", "python"):
+        if integrator not in ("auto", "native", "python"):
             raise ValueError(f"unknown integrator {integrator!r}")
+        within = plant.n <= MAX_STATES and plant.m <= MAX_INPUTS
+        if integrator == "auto":  # native within the kernel's limits
+            integrator = "native" if within else "python"
+        elif integrator == "native" and not within:
+            raise ValueError(f"the native kernel takes at most {MAX_STATES} states and "
+                             f"{MAX_INPUTS} inputs; {plant.fmu} has {plant.n} and {plant.m}: "
+                             "use integrator='python'")
         self.integrator = integrator
         self.true_plant = true_plant
         n = plant.n
@@ -69,6 +88,8 @@ class ClosedLoop:
         n, m = self.plant.n, self.plant.m
         self._load_theta()
         x = np.ascontiguousarray(x, dtype=float)
+        if x.shape != (n,):
+            raise ValueError(f"x has shape {x.shape}; the plant has {n} states")
         A, u, f_d = np.empty((n, n)), np.empty(m), np.empty(n)
         code = self._lib.cl_jacobian(ctypes.byref(self._problem), float(t), _ptr(x), _ptr(A),
                                      _ptr(u), _ptr(f_d))
@@ -216,6 +237,8 @@ class ClosedLoop:
         status = STATUS[code]
         if status == "fmu_error":
             self._recover()
+        elif status == "bad_problem":  # the kernel checks the grid; say what is wrong with it
+            _check_grid(t)
         info = buf[o_i:o_s]
         S, dU, dE = ((buf[o_s:o_du].reshape(N, n, NP), buf[o_du:o_de].reshape(N, m, NP),
                       buf[o_de:].reshape(N, n, NP)) if NP else (None, None, None))
@@ -307,15 +330,29 @@ class ClosedLoop:
         ``theta`` index ``k >= 0`` (the coefficient of the target system's parameter layout)
         or ``-1 - i`` for the initial state ``x0[i]``; the result then holds ``S = dx/dp``,
         ``dU = du/dp`` and ``dEta = deta/dp`` on the grid."""
-        t = np.linspace(0.0, T, n_output) if t_eval is None else np.asarray(t_eval, float)
+        if t_eval is None:
+            if not (math.isfinite(T) and T >= 0 and n_output >= 1):
+                raise ValueError(f"the horizon T = {T} must be finite and >= 0, and n_output "
+                                 f"= {n_output} >= 1")
+            t = np.linspace(0.0, T, n_output)
+        else:
+            t = np.asarray(t_eval, dtype=float)
+            if t.ndim != 1 or not t.size:
+                _check_grid(t)
         x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (self.plant.n,):
+            raise ValueError(f"x0 has shape {x0.shape}; the plant has {self.plant.n} states")
         if sensitivities is not None and len(sensitivities):
             if self.integrator != "native" or self.true_plant is not None:
                 raise ValueError("sensitivities need the native integrator and one plant")
-            params = np.asarray(sensitivities, dtype=np.int64)
+            raw = np.asarray(sensitivities)
+            params = raw.astype(np.int64)
+            if raw.ndim != 1 or np.any(params != raw):
+                raise ValueError(f"sensitivities must be integers, got {sensitivities!r}")
             if np.any(params >= self.target.n_params) or np.any(params < -self.plant.n):
                 raise ValueError("sensitivity parameter out of range")
             return self._simulate_native(x0, t, params)
         if self.integrator == "native":
             return self._simulate_native(x0, t)
+        _check_grid(t)
         return self._simulate_python(x0, t)

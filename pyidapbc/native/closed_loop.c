@@ -1015,13 +1015,18 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
     /* first, whatever follows: every output NaN until written (a run that fails or is
      * refused leaves the rest NaN), info zero; the sizes are the caller's (P's fields) */
     for (int k = 0; k < 5; k++) info[k] = 0.0;
-    if (nt < 1 || P->n < 1 || P->n > MAXN || P->m < 1 || P->m > MAXM) return BAD_PROBLEM;
+    if (nt < 1 || P->n < 1 || P->m < 1 || P->P < 0) return BAD_PROBLEM;
     for (size_t k = 0; k < (size_t)nt * (size_t)P->n; k++) X[k] = ETA[k] = NAN;
     for (size_t k = 0; k < (size_t)nt * (size_t)P->m; k++) U[k] = NAN;
     if (P->P > 0 && Sout && dU && dEta) {
         for (size_t k = 0; k < (size_t)nt * (size_t)P->n * (size_t)P->P; k++) Sout[k] = dEta[k] = NAN;
         for (size_t k = 0; k < (size_t)nt * (size_t)P->m * (size_t)P->P; k++) dU[k] = NAN;
     }
+    /* the output grid: finite and non-decreasing from t0 to t_end */
+    if (!(isfinite(t0) && isfinite(t_end) && t0 <= t_end && t_out[0] >= t0 && t_out[nt - 1] <= t_end))
+        return BAD_PROBLEM;
+    for (int k = 1; k < nt; k++)
+        if (!(t_out[k] >= t_out[k - 1])) return BAD_PROBLEM;
     const int n = PN(P), NP = P->P, N = n * (1 + (P->P > 0 ? P->P : 0));
     if (!matches_build(P) || n > MAXN || P->m > MAXM || n < 1 || P->m < 1 || P->T < 1 || NP < 0)
         return BAD_PROBLEM;

@@ -102,9 +102,9 @@ class TargetSystem:
         is set (a consumer that keeps a pointer to it, like the native closed loop, checks
         the identity instead of copying and comparing)."""
         if self._effective is None:
-            e = np.where(self._masks, self._theta, 0.0)
-            e.flags.writeable = False
-            self._effective = e
+            base = np.where(self._masks, self._theta, 0.0)
+            base.flags.writeable = False
+            self._effective = base.view()  # a view of a read-only base: it stays read-only
         return self._effective
 
     @property
