@@ -17,6 +17,18 @@ typedef struct {
     int T; const int *E; const double *th; int nJ; const int *ij;
     int nX; const int *par, *var, *term, *dmono; /* the monomial recipe (TABLE) */
 } D;
+/* u = g^+ (f_d - f), x' = f + g u, eta = f_d - f - g u, with the plant in closed form */
+static void feedback(const double *x, const double *fd, double *dx, double *u_out,
+                     double *eta_out) {
+    double f[N], g[N];
+    plant(x, f, g);
+    double gg = 0, gd = 0;
+    for (int i = 0; i < N; i++) { gg += g[i] * g[i]; gd += g[i] * (fd[i] - f[i]); }
+    double u = gd / gg;
+    for (int i = 0; i < N; i++) dx[i] = f[i] + g[i] * u;
+    if (u_out) *u_out = u;
+    if (eta_out) for (int i = 0; i < N; i++) eta_out[i] = fd[i] - f[i] - g[i] * u;
+}
 #ifdef TABLE /* with NX (monomials) and K (N + entries) given as compile-time sizes */
 static double W[NX * K]; /* (dH_d/dx, entries) per monomial, for this run's coefficients */
 static void build_table(const D *d) {
@@ -41,9 +53,9 @@ static void target_fd(const D *d, const double *x, double *dH, double *vals) {
     for (int i = 0; i < N; i++) dH[i] = acc[i];
     for (int b = 0; b < d->nJ + N; b++) vals[b] = acc[N + b];
 }
-/* f_d = (J_d - R_d) grad H_d, u = g^+ (f_d - f), x' = f + g u, eta = f_d - f - g u */
+/* f_d = (J_d - R_d) grad H_d from the table, then the feedback */
 static void rhs(const D *d, const double *x, double *dx, double *u_out, double *eta_out) {
-    double dH[N], vals[2 * N * N], M[N][N], f[N], g[N], fd[N];
+    double dH[N], vals[2 * N * N], M[N][N], fd[N];
     target_fd(d, x, dH, vals);
     memset(M, 0, sizeof M);
     for (int b = 0; b < d->nJ + N; b++) {
@@ -52,19 +64,13 @@ static void rhs(const D *d, const double *x, double *dx, double *u_out, double *
         if (b < d->nJ) { M[i][j] += v; M[j][i] -= v; } else { M[i][j] -= v; if (i != j) M[j][i] -= v; }
     }
     for (int i = 0; i < N; i++) { fd[i] = 0; for (int j = 0; j < N; j++) fd[i] += M[i][j] * dH[j]; }
-    plant(x, f, g);
-    double gg = 0, gd = 0;
-    for (int i = 0; i < N; i++) { gg += g[i] * g[i]; gd += g[i] * (fd[i] - f[i]); }
-    double u = gd / gg;
-    for (int i = 0; i < N; i++) dx[i] = f[i] + g[i] * u;
-    if (u_out) *u_out = u;
-    if (eta_out) for (int i = 0; i < N; i++) eta_out[i] = fd[i] - f[i] - g[i] * u;
+    feedback(x, fd, dx, u_out, eta_out);
 }
 #else
 /* the peer's right-hand side, as it was measured since issue 14 */
 /* generic dictionary: phi and dphi from the exponent table, f_d = (J_d - R_d) grad H_d */
 static void rhs(const D *d, const double *x, double *dx, double *u_out, double *eta_out) {
-    double pw[N][9], phi[MAXT], dphi[MAXT][N], dH[N] = {0}, M[N][N], f[N], g[N], fd[N];
+    double pw[N][9], phi[MAXT], dphi[MAXT][N], dH[N] = {0}, M[N][N], fd[N];
     for (int i = 0; i < N; i++) { pw[i][0] = 1; for (int k = 1; k < 9; k++) pw[i][k] = pw[i][k-1] * x[i]; }
     for (int k = 0; k < d->T; k++) {
         const int *e = d->E + k * N;
@@ -84,13 +90,7 @@ static void rhs(const D *d, const double *x, double *dx, double *u_out, double *
         if (b <= d->nJ) { M[i][j] += v; M[j][i] -= v; } else { M[i][j] -= v; if (i != j) M[j][i] -= v; }
     }
     for (int i = 0; i < N; i++) { fd[i] = 0; for (int j = 0; j < N; j++) fd[i] += M[i][j] * dH[j]; }
-    plant(x, f, g);
-    double gg = 0, gd = 0;
-    for (int i = 0; i < N; i++) { gg += g[i] * g[i]; gd += g[i] * (fd[i] - f[i]); }
-    double u = gd / gg;
-    for (int i = 0; i < N; i++) dx[i] = f[i] + g[i] * u;
-    if (u_out) *u_out = u;
-    if (eta_out) for (int i = 0; i < N; i++) eta_out[i] = fd[i] - f[i] - g[i] * u;
+    feedback(x, fd, dx, u_out, eta_out);
 }
 #endif
 static const double c2 = 1.0/5, c3 = 3.0/10, c4 = 4.0/5, c5 = 8.0/9;
