@@ -324,7 +324,9 @@ class ClosedLoop:
     def simulate(self, x0: np.ndarray, T: float, n_output: int = 201,
                  t_eval: np.ndarray | None = None,
                  sensitivities: np.ndarray | list[int] | None = None) -> ClosedLoopResult:
-        """Closed loop from ``x0`` over ``[0, T]``; ``x``, ``u``, ``eta`` on the output grid.
+        """Closed loop from ``x0`` over ``[0, T]``; ``x``, ``u``, ``eta`` on the output grid
+        (``n_output`` points, or ``t_eval``: then the run is over ``[t_eval[0], t_eval[-1]]``
+        from ``x0`` at ``t_eval[0]``, and ``T`` is not used).
 
         ``sensitivities``: parameters to differentiate by (native engine only), each a
         ``theta`` index ``k >= 0`` (the coefficient of the target system's parameter layout)
