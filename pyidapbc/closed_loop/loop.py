@@ -233,7 +233,7 @@ class ClosedLoop:
                                           b + 8 * o_t, b + 8 * o_x, b + 8 * o_u, b + 8 * o_e,
                                           *sens, b + 8 * o_i)
         wall = time.perf_counter() - start
-        p.P = 0
+        p.P, p.par = 0, None  # par (an array of this call) is not kept
         status = STATUS[code]
         if status == "fmu_error":
             self._recover()
