@@ -165,6 +165,10 @@ def loop(plant):
     ({"T": -1.0}, "horizon"),
     ({"T": np.inf}, "horizon"),
     ({"n_output": 0}, "n_output"),
+    ({"n_output": 2.5}, "n_output"),
+    ({"n_output": True}, "n_output"),
+    ({"T": "1"}, "horizon"),
+    ({"T": None}, "horizon"),
 ])
 def test_bad_simulate_input_is_a_clear_error(plant, engine, kwargs, message):
     """Before: a descending grid extrapolated the dense output (status "ok", wrong numbers),
@@ -177,10 +181,21 @@ def test_bad_simulate_input_is_a_clear_error(plant, engine, kwargs, message):
         loop.simulate(np.asarray(args.pop("x0")), args.pop("T"), **args)
 
 
+@pytest.mark.parametrize("bad", [[0.5], 0, np.int64(0), [True], [1 + 0j], [2**70], [None],
+                                 [[0]], ["0"], [np.nan]])
+def test_bad_sensitivities_are_clear_errors(loop, bad):
+    """helper-26: a scalar was a raw TypeError (len of an int), [True] ran as index 1,
+    [1 + 0j] only warned, [2**70] was an OverflowError."""
+    with pytest.raises(ValueError, match="must be"):
+        loop.simulate(np.array([0.2, 0.0, 0.6]), 0.1, sensitivities=bad)
+
+
 def test_bad_sensitivities_and_jacobian_points_are_clear_errors(loop):
     x0 = np.array([0.2, 0.0, 0.6])
     with pytest.raises(ValueError, match="must be integers"):
         loop.simulate(x0, 0.1, sensitivities=[0.5])
+    whole = loop.simulate(x0, 0.1, sensitivities=[1.0, -1.0])  # whole floats are indices
+    assert whole.parameters == (1, -1) and np.isfinite(whole.S).all()
     with pytest.raises(ValueError, match="x has shape"):
         loop.jacobian(x0[:2])  # before: read the two numbers after the end of the array
     with pytest.raises(ValueError, match="x has shape"):
@@ -189,11 +204,24 @@ def test_bad_sensitivities_and_jacobian_points_are_clear_errors(loop):
 
 
 @pytest.mark.parametrize("kwargs", [{"rtol": -1.0}, {"rtol": 0.0}, {"atol": -1e-9},
-                                    {"atol": np.inf}, {"max_steps": 1.5},
-                                    {"max_steps": np.inf}, {"max_steps": True}])
+                                    {"atol": 0.0}, {"atol": np.inf}, {"max_steps": 1.5},
+                                    {"max_steps": np.inf}, {"max_steps": True},
+                                    {"max_steps": np.True_}])
 def test_bad_simulation_options_are_refused(kwargs):
+    """atol = 0 sent scipy's first step to 0/0 (a false "fmu_error" from a zero state)."""
     with pytest.raises(ValueError):
         SimulationOptions(**kwargs)
+
+
+def test_whole_float_max_steps_is_an_int_for_the_kernel(plant):
+    """helper-26: max_steps = 1000.0 passed the options and was a raw ctypes TypeError in
+    the native engine."""
+    options = SimulationOptions(rtol=1e-8, atol=1e-10, max_steps=1000.0)
+    assert options.max_steps == 1000 and isinstance(options.max_steps, int)
+    target = _design(plant, TargetStructure(3), 1.0, seed=5)
+    res = ClosedLoop(plant, target, options, integrator="native").simulate(
+        np.array([0.2, 0.0, 0.6]), 0.1)
+    assert res.ok
 
 
 def test_kernel_refuses_a_bad_grid_it_is_given_directly(loop):
@@ -216,9 +244,16 @@ def test_kernel_refuses_a_bad_grid_it_is_given_directly(loop):
 
 
 def test_shared_coefficients_cannot_be_made_writeable(loop):
+    """Not through the array, and not through its base (helper-26: a base that owned its
+    data could be made writeable, and the native engine then ran other coefficients than
+    theta said)."""
     shared = loop.target.effective_theta_shared
     with pytest.raises(ValueError):
         shared.flags.writeable = True
+    base = shared.base
+    assert not isinstance(base, np.ndarray) or not base.flags.owndata
+    with pytest.raises((ValueError, TypeError)):
+        base[0] = 1  # immutable
 
 
 def test_plant_beyond_the_kernel_limits_runs_in_python(tmp_path):

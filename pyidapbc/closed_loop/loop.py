@@ -30,6 +30,19 @@ def _check_grid(t: np.ndarray) -> None:
                          f"t_eval[{k}] = {t[k]:g}")
 
 
+def _indices(sensitivities: object) -> np.ndarray:
+    """The sensitivity parameters as int64 indices, or a ValueError naming what was given."""
+    raw = np.asarray(sensitivities)
+    whole = raw.dtype.kind in "iu" or (raw.dtype.kind == "f" and bool(np.all(np.isfinite(raw))))
+    if raw.ndim != 1 or not whole or (raw.size and np.any(np.abs(raw) >= 2**31)):
+        raise ValueError(f"sensitivities must be a list of integer indices, got "
+                         f"{sensitivities!r}")
+    params = raw.astype(np.int64)
+    if np.any(params != raw):
+        raise ValueError(f"sensitivities must be integers, got {sensitivities!r}")
+    return params
+
+
 class ClosedLoop:
     """A plant under the IDA-PBC feedback of a target system."""
 
@@ -333,9 +346,12 @@ class ClosedLoop:
         or ``-1 - i`` for the initial state ``x0[i]``; the result then holds ``S = dx/dp``,
         ``dU = du/dp`` and ``dEta = deta/dp`` on the grid."""
         if t_eval is None:
-            if not (math.isfinite(T) and T >= 0 and n_output >= 1):
-                raise ValueError(f"the horizon T = {T} must be finite and >= 0, and n_output "
-                                 f"= {n_output} >= 1")
+            if not (isinstance(T, (int, float, np.integer, np.floating))
+                    and not isinstance(T, (bool, np.bool_)) and math.isfinite(T) and T >= 0
+                    and isinstance(n_output, (int, np.integer))
+                    and not isinstance(n_output, (bool, np.bool_)) and n_output >= 1):
+                raise ValueError(f"the horizon T = {T!r} must be a finite number >= 0, and "
+                                 f"n_output = {n_output!r} an integer >= 1")
             t = np.linspace(0.0, T, n_output)
         else:
             t = np.asarray(t_eval, dtype=float)
@@ -344,13 +360,10 @@ class ClosedLoop:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (self.plant.n,):
             raise ValueError(f"x0 has shape {x0.shape}; the plant has {self.plant.n} states")
-        if sensitivities is not None and len(sensitivities):
+        params = None if sensitivities is None else _indices(sensitivities)
+        if params is not None and params.size:
             if self.integrator != "native" or self.true_plant is not None:
                 raise ValueError("sensitivities need the native integrator and one plant")
-            raw = np.asarray(sensitivities)
-            params = raw.astype(np.int64)
-            if raw.ndim != 1 or np.any(params != raw):
-                raise ValueError(f"sensitivities must be integers, got {sensitivities!r}")
             if np.any(params >= self.target.n_params) or np.any(params < -self.plant.n):
                 raise ValueError("sensitivity parameter out of range")
             return self._simulate_native(x0, t, params)

@@ -35,16 +35,18 @@ class SimulationOptions:
     sensitivity_error: bool = False
 
     def __post_init__(self) -> None:
-        if not (0 < self.rtol < 1 and 0 <= self.atol < math.inf):
-            raise ValueError(f"rtol must be in (0, 1) and atol >= 0 and finite, got rtol = "
+        if not (0 < self.rtol < 1 and 0 < self.atol < math.inf):
+            raise ValueError(f"rtol must be in (0, 1) and atol > 0 and finite, got rtol = "
                              f"{self.rtol}, atol = {self.atol}")
         if not (self.max_step > 0 and self.time_budget > 0 and self.max_steps > 0):
             raise ValueError(f"max_step, time_budget and max_steps must be > 0 (inf: "
                              f"unlimited), got {self.max_step}, {self.time_budget}, "
                              f"{self.max_steps}")
         steps = self.max_steps
-        if isinstance(steps, bool) or not (float(steps).is_integer() and steps < 2**31):
+        if isinstance(steps, (bool, np.bool_)) or not (float(steps).is_integer()
+                                                        and steps < 2**31):
             raise ValueError(f"max_steps must be an integer below 2^31, got {steps!r}")
+        object.__setattr__(self, "max_steps", int(steps))  # 1000.0 is 1000 (the kernel's int)
 
 
 @dataclass

@@ -101,10 +101,9 @@ class TargetSystem:
         """theta * masks as one read-only array, the same object until ``theta`` or ``masks``
         is set (a consumer that keeps a pointer to it, like the native closed loop, checks
         the identity instead of copying and comparing)."""
-        if self._effective is None:
-            base = np.where(self._masks, self._theta, 0.0)
-            base.flags.writeable = False
-            self._effective = base.view()  # a view of a read-only base: it stays read-only
+        if self._effective is None:  # over immutable bytes: no flag makes it writeable
+            data = np.where(self._masks, self._theta, 0.0).tobytes()
+            self._effective = np.frombuffer(data, dtype=float)
         return self._effective
 
     @property
