@@ -1,4 +1,4 @@
-"""One orbit-task evaluation through the FMU-in-the-loop closed loop against strong peers.
+"""One orbit-task evaluation through the FMU-in-the-loop closed loop against two generic peers.
 
     python benchmarks/closed_loop.py [--repeat 15]
 
@@ -21,8 +21,10 @@ separately.
           Python glue as lean as the FMU path's (constant pointers taken once, one buffer)
   ceiling not a peer: pyidapbc's own algorithm (the monomials by recursion, dH_d/dx and the
           J_d/R_d entries as one pass over a per-run coefficient table, sizes at compile time)
-          with the plant in closed form, in the same C file: what the FMU path would cost
-          without the FMU, so fmu_vs_ceiling is the price of calling the FMU
+          with the plant in closed form, in the peer's C file (a reimplementation: the
+          monomials by a loop, not straight-line code; one input; no domain or budget
+          checks): about what the FMU path would cost without the FMU, so fmu_vs_ceiling
+          estimates the price of calling the FMU
   casadi  peer: CasADi 3.8 (bench extra), the closed loop as an SX expression with the
           coefficients as a parameter, CVODES (rtol/atol as above), u and eta by a mapped
           CasADi function on the grid
