@@ -134,17 +134,14 @@ class ClosedLoop:
         else:  # generated C for the library's features, gradients and Hessians
             self._E = np.zeros((lib.n_terms, self.plant.n), dtype=np.int32)
             self._feat = lib.c_features()
-        # the build specialized to this shape and recipe (the same numbers, faster), within
-        # the kernel's limits
+        # the build specialized to this shape, recipe and entries (the same numbers, faster;
+        # __init__ chose the native engine only within the kernel's limits)
         shape = (self.plant.n, self.plant.m, self._nJ, len(s.R_d_entries))
-        if shape[0] <= MAX_STATES and shape[1] <= MAX_INPUTS:
-            parent, var = self._recipe[:2] if self._recipe else ((), ())
-            steps = tuple((k, int(a), int(b)) for k, (a, b) in enumerate(zip(parent, var,
-                                                                             strict=True)))
-            entries = (tuple(map(tuple, s.J_d_entries)), tuple(map(tuple, s.R_d_entries)))
-            self._lib = _kernel(shape, steps, entries)
-        else:
-            self._lib = _kernel()
+        parent, var = self._recipe[:2] if self._recipe else ((), ())
+        steps = tuple((k, int(a), int(b)) for k, (a, b) in enumerate(zip(parent, var,
+                                                                         strict=True)))
+        entries = (tuple(map(tuple, s.J_d_entries)), tuple(map(tuple, s.R_d_entries)))
+        self._lib = _kernel(shape, steps, entries)
         inst = self.plant.instance
         handles = inst.native_handles()
         fn = handles.functions

@@ -123,6 +123,7 @@ typedef struct {
 
 /* 1 when P is the problem this build was specialized to (always, for the generic build) */
 static int matches_build(const Problem *P) {
+    (void)P; /* unused in the generic build */
     int ok = SHAPE_OK(P);
 #ifdef CL_MONO
     ok &= P->nX == CL_NX && P->mono_parent && P->mono_var;
@@ -344,14 +345,22 @@ static void target_fast(Ctx *C, const double *x, double *f_d) {
 static int prepare_tables(Ctx *C) {
     const Problem *P = C->P;
     const int n = PN(P), T = P->T, nE = PNJ(P) + PNR(P);
-    const int cap_e = nE * T + 1;
-    C->h_idx = malloc(sizeof(int) * (size_t)(T + 1));
-    C->h_val = malloc(sizeof(double) * (size_t)(T + 1));
-    C->e_idx = malloc(sizeof(int) * (size_t)cap_e);
-    C->e_val = malloc(sizeof(double) * (size_t)cap_e);
-    C->e_start = malloc(sizeof(int) * (size_t)(nE + 1));
+    /* who reads what: the state path reads W (polynomials) or the H_d list (features); the
+     * derivative path (sensitivities) and the feature path read the entry lists */
+    const int cap_e = nE * T + 1, lists = P->nX == 0 || P->P > 0;
     C->mono = calloc((size_t)(P->nX > 0 ? P->nX : 1), sizeof(double));
-    if (!C->h_idx || !C->h_val || !C->e_idx || !C->e_val || !C->e_start || !C->mono) return -1;
+    if (!C->mono) return -1;
+    if (P->nX == 0) {
+        C->h_idx = malloc(sizeof(int) * (size_t)(T + 1));
+        C->h_val = malloc(sizeof(double) * (size_t)(T + 1));
+        if (!C->h_idx || !C->h_val) return -1;
+    }
+    if (lists) {
+        C->e_idx = malloc(sizeof(int) * (size_t)cap_e);
+        C->e_val = malloc(sizeof(double) * (size_t)cap_e);
+        C->e_start = malloc(sizeof(int) * (size_t)(nE + 1));
+        if (!C->e_idx || !C->e_val || !C->e_start) return -1;
+    }
     int q = 0;
     if (P->nX > 0) {
         const int K = n + nE;
@@ -381,6 +390,7 @@ static int prepare_tables(Ctx *C) {
             }
         C->n_h = q;
     }
+    if (!lists) return 0;
     q = 0;
     for (int e = 0; e < nE; e++) {
         const double *th = e < PNJ(P) ? P->th_J + e * T : P->th_R + (e - PNJ(P)) * T;
@@ -888,6 +898,28 @@ static int dp_stages(Ctx *C, int N, double t, double h, Work *w) {
     return rhs(C, t + h, w->xn, w->k7);
 }
 
+/* One zeroed allocation for the context's per-run arrays (features, entry values and
+ * gradients, df_d/dp, du/dp for NP parameters, an n (1 + NP) scratch row) and `extra` more
+ * doubles after them; returns it (the caller frees it) or NULL. */
+static double *ctx_pool(Ctx *C, int NP, size_t extra) {
+    const Problem *P = C->P;
+    const int n = PN(P), nE = PNJ(P) + PNR(P);
+    const size_t T = (size_t)P->T, N = (size_t)n * (1 + (size_t)NP);
+    double *pool = calloc(T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
+                          (size_t)(n + PM(P)) * (NP + 1) + N + extra, sizeof(double));
+    if (!pool) return NULL;
+    double *q = pool;
+    C->phi = q; q += T;
+    C->dphi = q; q += T * n;
+    C->d2phi = q; q += T * n * n;
+    C->vals = q; q += nE + 1;
+    C->dvals = q; q += (size_t)(nE + 1) * n;
+    C->dfd_dp = q; q += (size_t)n * (NP + 1);
+    C->du_dp = q; q += (size_t)PM(P) * (NP + 1);
+    C->scratch = q;
+    return pool;
+}
+
 /* what one run reads and writes (see cl_simulate_sens) */
 typedef struct {
     const double *x0, *t_out;
@@ -1042,19 +1074,8 @@ int cl_simulate_sens(const Problem *P, const double *x0, double t0, double t_end
     Ctx C;
     memset(&C, 0, CTX_CLEAR);
     C.P = P;
-    const int nE = PNJ(P) + PNR(P);
-    double *pool = calloc((size_t)P->T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
-                          (size_t)(n + PM(P)) * (NP + 1) + (size_t)N * 17, sizeof(double));
+    double *pool = ctx_pool(&C, NP, (size_t)N * 16), *q = pool ? C.scratch + N : NULL;
     if (!pool) return NO_MEMORY;
-    double *q = pool;
-    C.phi = q; q += P->T;
-    C.dphi = q; q += (size_t)P->T * n;
-    C.d2phi = q; q += (size_t)P->T * n * n;
-    C.vals = q; q += nE + 1;
-    C.dvals = q; q += (size_t)(nE + 1) * n;
-    C.dfd_dp = q; q += (size_t)n * (NP + 1);
-    C.du_dp = q; q += (size_t)PM(P) * (NP + 1);
-    C.scratch = q; q += N;
     Work w;
     double **slots[] = {&w.x, &w.k1, &w.k2, &w.k3, &w.k4, &w.k5, &w.k6, &w.k7, &w.y, &w.xn,
                         &w.r[0], &w.r[1], &w.r[2], &w.r[3], &w.r[4]};
@@ -1091,7 +1112,7 @@ int cl_simulate(const Problem *P, const double *x0, double t0, double t_end, int
  * dg/dx = 0 for a constant g, else central differences of g. */
 int cl_jacobian(const Problem *P, double t, const double *x, double *A, double *u,
                 double *f_d) {
-    const int n = PN(P), m = PM(P), nE = PNJ(P) + PNR(P);
+    const int n = PN(P), m = PM(P);
     if (!matches_build(P) || n > MAXN || m > MAXM || n < 1 || m < 1 || P->T < 1 || !P->x_vr)
         return BAD_PROBLEM;
     if (!P->feat && !P->E) return BAD_PROBLEM;
@@ -1100,17 +1121,8 @@ int cl_jacobian(const Problem *P, double t, const double *x, double *A, double *
     Ctx C;
     memset(&C, 0, CTX_CLEAR);
     C.P = &Q;
-    double *pool = calloc((size_t)P->T * (1 + n + (size_t)n * n) + (size_t)(nE + 1) * (1 + n) +
-                          (size_t)(n + m) + (size_t)n, sizeof(double));
+    double *pool = ctx_pool(&C, 0, 0);
     if (!pool) return NO_MEMORY;
-    double *q = pool;
-    C.phi = q; q += P->T;
-    C.dphi = q; q += (size_t)P->T * n;
-    C.d2phi = q; q += (size_t)P->T * n * n;
-    C.vals = q; q += nE + 1;
-    C.dvals = q; q += (size_t)(nE + 1) * n;
-    C.dfd_dp = q; q += n;
-    C.du_dp = q;
     int s = plant_f_g(&Q, t, x, C.f, C.g);
     if (s == OK) {
         target(&C, x, f_d, 1);
